@@ -1,0 +1,64 @@
+"""The `safegil` command: thin subcommands over library functions.
+
+Each subcommand lives next to the library it drives, in a module with
+`register(subparsers)`; the module is imported only when its command runs, so
+`safegil sim` never pays for torch.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from crazy_safegil import __version__
+from crazy_safegil.errors import UserError
+
+# command name -> (module, one-line help). The module's register(subparsers)
+# adds the parser and sets `func` (args -> exit code).
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("crazy_safegil.sim.cli", "serve a simulated Crazyflie over UDP on 127.0.0.1"),
+    "sim-demo": ("crazy_safegil.sim.cli", "fly a scripted pilot through cflib over sim:// and print a summary"),
+    "reach": ("crazy_safegil.reach.cli", "solve a parameter-conditioned HJI avoid problem on a grid"),
+    "reach-plot": ("crazy_safegil.reach.cli", "plot a BRT slice with optimal-disturbance arrows"),
+    "demo": ("crazy_safegil.demo", "the end-to-end demo (what `make demo` runs)"),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="safegil", description="SAFE-GIL for the Crazyflie.")
+    parser.add_argument("--version", action="version", version=f"safegil {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    registered = set()
+    for name, (module, help_text) in COMMANDS.items():
+        if only is not None and name != only:
+            # Cheap placeholder so `safegil --help` lists every command without importing it.
+            sub.add_parser(name, help=help_text)
+            continue
+        if module in registered:
+            continue
+        importlib.import_module(module).register(sub)
+        registered.add(module)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    name = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only=name if name in COMMANDS else "")
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        # Expected bad input: one line that says what is wrong and what to do.
+        print(f"safegil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"safegil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

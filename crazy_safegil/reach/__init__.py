@@ -1,0 +1,1 @@
+"""Grid and neural Hamilton-Jacobi reachability."""

@@ -1,0 +1,1 @@
+"""The pilot's teleop app: gamepad flight over cflib with safety-guided disturbance."""
