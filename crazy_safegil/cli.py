@@ -12,12 +12,12 @@ import sys
 
 from crazy_safegil import __version__
 from crazy_safegil.errors import UserError
+from crazy_safegil.sim.errors import SimError
 
 # command name -> (module, one-line help). The module's register(subparsers)
 # adds the parser and sets `func` (args -> exit code).
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("crazy_safegil.sim.cli", "serve a simulated Crazyflie over UDP on 127.0.0.1"),
-    "sim-demo": ("crazy_safegil.sim.cli", "fly a scripted pilot through cflib over sim:// and print a summary"),
     "reach": ("crazy_safegil.reach.cli", "solve a parameter-conditioned HJI avoid problem on a grid"),
     "reach-plot": ("crazy_safegil.reach.cli", "plot a BRT slice with optimal-disturbance arrows"),
     "demo": ("crazy_safegil.demo", "the end-to-end demo (what `make demo` runs)"),
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args) or 0)
-    except UserError as exc:
+    except (UserError, SimError) as exc:
         # Expected bad input: one line that says what is wrong and what to do.
         print(f"safegil {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,54 @@
+"""`safegil sim`: serve a simulated Crazyflie over UDP on loopback."""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sim", help="serve a simulated Crazyflie over UDP (cflib: udp://127.0.0.1:PORT)",
+                       description="Serve a simulated Crazyflie 2.1 (Flow deck v2, 8-zone ToF row) over UDP, "
+                                   "one CRTP packet per datagram, in real time. Unmodified cflib scripts "
+                                   "connect with udp://HOST:PORT.")
+    p.add_argument("--scene", default="w22", help="built-in scene (empty, w11, w22, w22c, w23) or a .json path")
+    p.add_argument("--udp", type=int, default=19850, metavar="PORT", help="UDP port (default 19850, what cflib scans)")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--noise", type=float, default=1.0, help="sensor noise scale (0 = exact sensors)")
+    p.add_argument("--auto-reset", type=float, default=None, metavar="S",
+                   help="put the drone back at the start S seconds after a crash")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(func=run_sim)
+
+
+def run_sim(args) -> int:
+    from crazy_safegil.sim.drone import SimulatedCrazyflie
+    from crazy_safegil.sim.errors import SimError
+    from crazy_safegil.sim.scene import load_scene
+    from crazy_safegil.sim.udp import UdpServer
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
+    if not 0 < args.udp < 65536:
+        raise SimError(f"--udp {args.udp} is not a port number (1..65535)")
+    scene = load_scene(args.scene)
+    drone = SimulatedCrazyflie(scene, args.seed, noise_scale=args.noise)
+    drone.fw.config.auto_reset_s = args.auto_reset
+    try:
+        server = UdpServer(drone, args.host, args.udp)
+    except OSError as exc:
+        raise SimError(f"cannot bind {args.host}:{args.udp} ({exc.strerror}); pick another --udp port") from None
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    with server:
+        print(f"simulated Crazyflie ({scene.name}) on {server.uri} - Ctrl-C to stop", flush=True)
+        try:
+            done.wait(args.duration)
+        except KeyboardInterrupt:
+            pass
+    bad = sum(drone.services.bad_packets.values()) + server.bad_datagrams
+    print(f"served {drone.services.packets_in} packets from {server.peers_seen} connection(s); {bad} ignored")
+    return 0

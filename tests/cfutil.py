@@ -1,0 +1,79 @@
+"""Test helpers around real cflib classes: every wait has a timeout."""
+from __future__ import annotations
+
+import threading
+import time
+
+from cflib.crazyflie import Crazyflie
+from cflib.crazyflie.log import LogConfig
+from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
+
+CONNECT_TIMEOUT_S = 15.0
+
+
+def open_link(uri: str, cache_dir: str | None = None, timeout_s: float = CONNECT_TIMEOUT_S) -> SyncCrazyflie:
+    """SyncCrazyflie.open_link() under a timeout (it waits forever on a silent link)."""
+    scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=cache_dir))
+    err: list[BaseException] = []
+
+    def target():
+        try:
+            scf.open_link()
+        except BaseException as exc:  # noqa: BLE001 - reported to the test below
+            err.append(exc)
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        scf.cf.close_link()
+        raise TimeoutError(f"connect to {uri} took over {timeout_s} s")
+    if err:
+        raise err[0]
+    return scf
+
+
+def wait_params(scf: SyncCrazyflie, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    if not scf._params_updated_event.wait(timeout_s):
+        raise TimeoutError("parameter values did not all arrive")
+
+
+class LogRecorder:
+    """Starts a LogConfig and keeps every sample (timestamp ms, data dict, arrival time s)."""
+
+    def __init__(self, cf: Crazyflie, name: str, variables: list[tuple[str, str | None]], period_ms: int = 10):
+        self.samples: list[tuple[int, dict, float]] = []
+        self._cond = threading.Condition()
+        self.conf = LogConfig(name=name, period_in_ms=period_ms)
+        for var, fetch in variables:
+            self.conf.add_variable(var, fetch)
+        cf.log.add_config(self.conf)
+        self.conf.data_received_cb.add_callback(self._on_data)
+        self.conf.start()
+        # start() only sends the request; in lockstep, samples count only once the block runs.
+        deadline = time.monotonic() + 5.0
+        while not self.conf.started:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"log block {name} did not start")
+            time.sleep(0.002)
+
+    def _on_data(self, ts, data, conf):
+        with self._cond:
+            self.samples.append((ts, dict(data), time.perf_counter()))
+            self._cond.notify_all()
+
+    def wait_for(self, n: int, timeout_s: float = 5.0) -> list:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while len(self.samples) < n:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"{self.conf.name}: {len(self.samples)} of {n} log samples")
+                self._cond.wait(left)
+            return list(self.samples)
+
+    def latest(self, timeout_s: float = 5.0) -> dict:
+        return self.wait_for(1, timeout_s)[-1][1]
+
+    def stop(self) -> None:
+        self.conf.stop()

@@ -1,0 +1,47 @@
+import os
+import socket
+import sys
+
+import pytest
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+os.environ.setdefault("MPLBACKEND", "Agg")
+sys.path.insert(0, os.path.dirname(__file__))
+
+
+@pytest.fixture
+def sim_link():
+    """The sim:// driver registered with cflib; every simulated drone powered off afterwards."""
+    import cflib.crtp
+
+    from crazy_safegil.sim import link
+
+    cflib.crtp.init_drivers()
+    link.register()
+    yield link
+    link.forget_all()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def udp_sim():
+    """A real-time simulated drone served over UDP on loopback; yields (server, uri)."""
+    import cflib.crtp
+
+    from crazy_safegil.sim.drone import SimulatedCrazyflie
+    from crazy_safegil.sim.scene import load_scene
+    from crazy_safegil.sim.udp import UdpServer
+
+    cflib.crtp.init_drivers()
+    drone = SimulatedCrazyflie(load_scene("w22"), seed=1, noise_scale=0.0)
+    server = UdpServer(drone, "127.0.0.1", free_udp_port()).start()
+    try:
+        yield server
+    finally:
+        server.stop()
