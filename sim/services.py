@@ -193,11 +193,10 @@ class CrtpServices:
         return reply(crtp.ENOEXEC)
 
     def _log_add(self, cmd: int, block_id: int, spec: bytes) -> int:
-        if len(spec) % 3:
-            self.bad_packets["malformed log block"] += 1
-            return crtp.E2BIG
+        # Whole (type, id) triples only: cflib leaves a dangling type byte when an id no longer
+        # fits and repeats that variable in the next append, and the firmware ignores the rest.
         items = []
-        for i in range(0, len(spec), 3):
+        for i in range(0, len(spec) - len(spec) % 3, 3):
             type_byte, var_id = struct.unpack_from("<BH", spec, i)
             fetch = crtp.BY_LOG_CODE.get(type_byte & 0x0F)
             if var_id >= len(self.log_vars) or fetch is None:

@@ -1,0 +1,147 @@
+"""A scripted pilot: flies an obstacle course from privileged state, as a person with a gamepad would.
+
+It stands in for the human expert in CI and in the demo. Each step it decides
+a desired velocity (towards the goal, around the cylinders, away from the
+arena walls), then asks for the roll and pitch (cflib user sense, deg) that
+track it, like a pilot leaning the stick. Two things make it human-like:
+
+- reaction delay: the pilot acts on what it saw `reaction_s` ago (a FIFO of
+  observations), ~0.15 s for a practised pilot;
+- noise: a slowly varying (first-order filtered) stick error of
+  `stick_noise_deg`.
+
+Because it tracks a desired velocity from the drone's measured velocity, it
+compensates for an injected roll/pitch disturbance the way a person does:
+late, and by leaning against the drift.
+"""
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from crazy_safegil.sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class PilotStyle:
+    cruise_m_s: float = 0.7            # speed the pilot aims for in the open
+    preferred_clearance_m: float = 0.35  # the route keeps about this far from surfaces where it can
+    hard_clearance_m: float = 0.04      # cells closer than this are not flown through at all
+    lookahead_m: float = 0.4            # how far along the route the pilot looks
+    gain_deg_per_m_s: float = 14.0     # stick lean per m/s of velocity error
+    max_tilt_deg: float = 15.0
+    reaction_s: float = 0.15
+    stick_noise_deg: float = 0.8
+    noise_tau_s: float = 0.5
+
+
+class CostToGo:
+    """The pilot's route knowledge: cost to reach the goal from every 5 cm cell of the arena.
+
+    A Dijkstra field over an 8-connected grid whose step cost grows near cylinders and
+    walls, so following its steepest descent goes through the middle of gaps and never
+    gets stuck (it has no local minima, unlike a potential field).
+    """
+
+    def __init__(self, scene: Scene, style: PilotStyle, radius_m: float, res_m: float = 0.05):
+        self.res = res_m
+        self.lo = np.array(scene.arena_lo_m, dtype=float)
+        hi = np.array(scene.arena_hi_m, dtype=float)
+        self.shape = tuple(int(v) for v in np.ceil((hi - self.lo) / res_m).astype(int) + 1)
+        gx, gy = np.meshgrid(*(self.lo[i] + res_m * np.arange(self.shape[i]) for i in (0, 1)), indexing="ij")
+        clear = np.minimum.reduce([gx - self.lo[0], hi[0] - gx, gy - self.lo[1], hi[1] - gy]) - radius_m
+        for c in scene.cylinders:
+            clear = np.minimum(clear, np.hypot(gx - c.x_m, gy - c.y_m) - c.radius_m - radius_m)
+        self.clearance = clear
+        penalty = 1.0 + 8.0 * np.clip((style.preferred_clearance_m - clear) / style.preferred_clearance_m, 0, None)
+        blocked = clear < style.hard_clearance_m
+        glo, ghi = np.array(scene.goal_lo_m), np.array(scene.goal_hi_m)
+        goal = (gx >= glo[0]) & (gx <= ghi[0]) & (gy >= glo[1]) & (gy <= ghi[1]) & ~blocked
+        self.cost = _dijkstra(penalty, blocked, goal)
+
+    def cell(self, xy) -> tuple[int, int]:
+        ij = np.clip(np.round((np.asarray(xy) - self.lo) / self.res).astype(int), 0, np.array(self.shape) - 1)
+        return int(ij[0]), int(ij[1])
+
+    def carrot(self, xy, distance_m: float) -> np.ndarray:
+        """The point `distance_m` down the route from xy (steepest descent on the cost)."""
+        i, j = self.cell(xy)
+        for _ in range(max(1, int(distance_m / self.res))):
+            best = (self.cost[i, j], i, j)
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    a, b = i + di, j + dj
+                    if 0 <= a < self.shape[0] and 0 <= b < self.shape[1] and self.cost[a, b] < best[0]:
+                        best = (self.cost[a, b], a, b)
+            if (best[1], best[2]) == (i, j):
+                break
+            i, j = best[1], best[2]
+        return self.lo + self.res * np.array([i, j], dtype=float)
+
+
+def _dijkstra(penalty: np.ndarray, blocked: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    import heapq
+
+    nx, ny = penalty.shape
+    cost = np.full(penalty.shape, np.inf)
+    heap = [(0.0, int(i), int(j)) for i, j in zip(*np.nonzero(goal))]
+    for _, i, j in heap:
+        cost[i, j] = 0.0
+    heapq.heapify(heap)
+    steps = [(di, dj, math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
+    while heap:
+        c, i, j = heapq.heappop(heap)
+        if c > cost[i, j]:
+            continue
+        for di, dj, length in steps:
+            a, b = i + di, j + dj
+            if 0 <= a < nx and 0 <= b < ny and not blocked[a, b]:
+                nc = c + length * 0.5 * (penalty[i, j] + penalty[a, b])
+                if nc < cost[a, b]:
+                    cost[a, b] = nc
+                    heapq.heappush(heap, (nc, a, b))
+    return cost
+
+
+class ScriptedPilot:
+    """Call `command(x, y, vx, vy)` once per control period (m, m/s, world frame)."""
+
+    def __init__(self, scene: Scene, style: PilotStyle = PilotStyle(), seed: int = 0, period_s: float = 0.01,
+                 radius_m: float = 0.06):
+        self.scene = scene
+        self.style = style
+        self.period_s = period_s
+        self.route = CostToGo(scene, style, radius_m)
+        self.rng = np.random.default_rng(seed)
+        self._seen: collections.deque = collections.deque(maxlen=max(1, round(style.reaction_s / period_s)) + 1)
+        self._noise = np.zeros(2)
+        self._goal = np.array(scene.goal_center_m)
+
+    @property
+    def z_m(self) -> float:
+        return self.scene.flight_height_m
+
+    def desired_velocity(self, x: float, y: float) -> np.ndarray:
+        p = np.array([x, y])
+        carrot = self.route.carrot(p, self.style.lookahead_m)
+        d = carrot - p
+        dist = float(np.hypot(*d))
+        if dist < 1e-6:
+            d, dist = self._goal - p, float(np.hypot(*(self._goal - p))) + 1e-6
+        return d / dist * self.style.cruise_m_s
+
+    def command(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
+        """The pilot's (roll_deg, pitch_deg) in cflib's `send_setpoint` sense, for this period."""
+        s = self.style
+        self._seen.append((x, y, vx, vy))
+        x, y, vx, vy = self._seen[0]          # what the pilot saw reaction_s ago
+        v_des = self.desired_velocity(x, y)
+        a = self.period_s / s.noise_tau_s
+        self._noise += a * (s.stick_noise_deg * math.sqrt(2 / a) * self.rng.standard_normal(2) - self._noise)
+        pitch = s.gain_deg_per_m_s * (v_des[0] - vx) + self._noise[0]
+        roll = -s.gain_deg_per_m_s * (v_des[1] - vy) + self._noise[1]
+        m = s.max_tilt_deg
+        return float(np.clip(roll, -m, m)), float(np.clip(pitch, -m, m))
