@@ -106,7 +106,8 @@ class Firmware:
         self._z_integ = np.zeros(1)
         self._xy_integ = np.zeros((1, 2))
         self._thrust_pwm = np.zeros(1)
-        self._att_sp = np.zeros(3)     # roll, pitch, yaw rate actually commanded (rad, rad/s)
+        self._att_sp = (0.0, 0.0, 0.0)  # roll, pitch, yaw rate actually commanded (rad, rad/s)
+        self._thrust_f = 0.0
         self._estimator = sensors.FlowDeckEstimator(1, self._scaled_noise(), rng)
         self.estimate = self._estimator.estimate(self.state, 0.0)
         self._battery = sensors.Battery(1, self.config.params)
@@ -221,7 +222,9 @@ class Firmware:
             self._thrust_pwm = np.zeros(1)
             self._z_integ[:] = 0.0
             self._xy_integ[:] = 0.0
-        self._att_sp = np.array([roll, pitch, sp.yawrate_rad_s])
+        # Plain floats: the N = 1 physics path takes them without array conversions.
+        self._att_sp = (float(roll), float(pitch), float(sp.yawrate_rad_s))
+        self._thrust_f = float(self._thrust_pwm[0])
         self._battery.step(self._thrust_pwm, dt)
 
     def _tick(self) -> None:
@@ -238,9 +241,8 @@ class Firmware:
             if self.emergency_stopped or self.supervisor_locked:
                 sp = Setpoint()
             self._position_loop(sp)
-        a = self._att_sp
-        self.state = dynamics.step(self.state, a[None, 0], a[None, 1], a[None, 2], self._thrust_pwm,
-                                   self.config.params, TICK_S)
+        roll, pitch, yawrate = self._att_sp
+        self.state = dynamics.step(self.state, roll, pitch, yawrate, self._thrust_f, self.config.params, TICK_S)
         code = int(collision.collisions(self.state, self.scene, self.config.params.radius_m)[0])
         if code:
             self.crashed = True
@@ -248,6 +250,7 @@ class Firmware:
             self._crash_tick = self.tick
             self.setpoint = Setpoint()
             self._thrust_pwm = np.zeros(1)
+            self._thrust_f = 0.0
             self.state[0, dynamics.VX:dynamics.VZ + 1] = 0.0
         self.tick += 1
         self._update_slow_sensors()
@@ -270,7 +273,7 @@ class Firmware:
 
     @property
     def commanded_attitude_rad(self) -> tuple[float, float, float]:
-        return float(self._att_sp[0]), float(self._att_sp[1]), float(self._att_sp[2])
+        return self._att_sp
 
     def clearance_m(self) -> float:
         return float(collision.clearance_m(self.state[:, :2], self.scene, self.config.params.radius_m)[0])

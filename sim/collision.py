@@ -1,0 +1,108 @@
+"""Collisions, clearance and goal tests of drones in a Scene, batched over N.
+
+The drone is a sphere of radius radius_m around its centre (state X, Y, Z) for cylinders, walls
+and the ceiling; the floor is z = 0, where the drone rests (see dynamics.step).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .dynamics import FLOOR_IMPACT_SPEED_M_S, FLOOR_IMPACT_TILT_RAD, PITCH, ROLL, VZ, X, Y, Z
+from .scene import Scene
+
+NONE, CYLINDER, WALL, CEILING, FLOOR = 0, 1, 2, 3, 4
+CODE_NAMES = {NONE: "none", CYLINDER: "cylinder", WALL: "arena wall", CEILING: "ceiling", FLOOR: "floor impact"}
+
+_COS_IMPACT_TILT = float(np.cos(FLOOR_IMPACT_TILT_RAD))
+_cache: dict[int, tuple[Scene, np.ndarray, np.ndarray]] = {}
+
+
+def _cyl_arrays(scene: Scene):
+    hit = _cache.get(id(scene))
+    if hit is not None and hit[0] is scene:
+        return hit[1], hit[2]
+    c = np.array([[cy.x_m, cy.y_m] for cy in scene.cylinders], dtype=np.float64).reshape(-1, 2)
+    r = np.array([cy.radius_m for cy in scene.cylinders], dtype=np.float64)
+    if len(_cache) > 64:
+        _cache.clear()
+    _cache[id(scene)] = (scene, c, r)
+    return c, r
+
+
+def _center_dist(xy, scene: Scene):
+    c, r = _cyl_arrays(scene)
+    dx = xy[:, 0:1] - c[:, 0]
+    dy = xy[:, 1:2] - c[:, 1]
+    return np.sqrt(dx * dx + dy * dy), r
+
+
+def collisions(state, scene: Scene, radius_m: float) -> np.ndarray:
+    """Collision code per drone, int8 [N]: 0 none, 1 cylinder, 2 arena wall, 3 ceiling,
+    4 floor impact (touching the floor, z <= 0, falling faster than 1.0 m/s or tilted over 45 deg).
+    Where several apply, the lowest non-zero code wins."""
+    s = state
+    n = s.shape[0]
+    if n == 1:
+        return np.array([_collision1(s[0].tolist(), scene, radius_m)], dtype=np.int8)
+    code = np.zeros(n, dtype=np.int8)
+    z = s[:, Z]
+    on_floor = z <= 0.0
+    if on_floor.any():
+        cos_tilt = np.cos(s[:, ROLL]) * np.cos(s[:, PITCH])
+        floor = on_floor & ((s[:, VZ] < -FLOOR_IMPACT_SPEED_M_S) | (cos_tilt < _COS_IMPACT_TILT))
+        code[floor] = FLOOR
+    code[z + radius_m > scene.ceiling_m] = CEILING
+    x, y = s[:, X], s[:, Y]
+    (lx, ly), (hx, hy) = scene.arena_lo_m, scene.arena_hi_m
+    wall = (x < lx + radius_m) | (x > hx - radius_m) | (y < ly + radius_m) | (y > hy - radius_m)
+    code[wall] = WALL
+    if scene.cylinders:
+        c, r = _cyl_arrays(scene)
+        lim = r + radius_m
+        lim2 = lim * lim
+        dx = x[:, None] - c[:, 0]
+        dy = y[:, None] - c[:, 1]
+        hit = (dx * dx + dy * dy < lim2).any(axis=1)
+        code[hit] = CYLINDER
+    return code
+
+
+def _collision1(v, scene: Scene, radius_m: float) -> int:
+    # Scalar twin of collisions() for N = 1 (same comparisons on the same IEEE values; tested equal).
+    x, y, z = v[X], v[Y], v[Z]
+    c, r = _cyl_arrays(scene)
+    for (cx, cy), rc in zip(c.tolist(), r.tolist()):
+        dx = x - cx
+        dy = y - cy
+        lim = rc + radius_m
+        if dx * dx + dy * dy < lim * lim:
+            return CYLINDER
+    (lx, ly), (hx, hy) = scene.arena_lo_m, scene.arena_hi_m
+    if x < lx + radius_m or x > hx - radius_m or y < ly + radius_m or y > hy - radius_m:
+        return WALL
+    if z + radius_m > scene.ceiling_m:
+        return CEILING
+    if z <= 0.0 and (v[VZ] < -FLOOR_IMPACT_SPEED_M_S or math.cos(v[ROLL]) * math.cos(v[PITCH]) < _COS_IMPACT_TILT):
+        return FLOOR
+    return NONE
+
+
+def clearance_m(xy, scene: Scene, radius_m: float) -> np.ndarray:
+    """Distance (m) from the drone's surface to the nearest cylinder surface, [N]; negative when
+    overlapping, inf where the scene has no cylinders. Walls are not counted."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if not scene.cylinders:
+        return np.full(xy.shape[0], np.inf)
+    d, r = _center_dist(xy, scene)
+    return (d - r).min(axis=1) - radius_m
+
+
+def in_goal(xy, scene: Scene) -> np.ndarray:
+    """True where the (x, y) lies in the scene's goal box (edges included), bool [N]."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    (lx, ly), (hx, hy) = scene.goal_lo_m, scene.goal_hi_m
+    x, y = xy[:, 0], xy[:, 1]
+    return (x >= lx) & (x <= hx) & (y >= ly) & (y <= hy)

@@ -1,0 +1,215 @@
+"""Sensors of the simulated Crazyflie: the Flow deck v2 state estimate and its down-facing ToF
+(VL53L1x), a forward-facing multizone ToF row (VL53L5CX reduced to 8 zones) and the battery.
+
+All batched over N drones; randomness only through a seeded ``np.random.Generator``.
+Internal conventions of dynamics.py (the lead converts to the firmware's log conventions).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import PITCH, ROLL, STATE_DIM, VX, X, Y, YAW, Z, DroneParams
+from .collision import _cyl_arrays
+from .scene import Scene
+
+ZRANGE_MAX_MM = 4000  # VL53L1x long-distance mode, about 4 m
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Noise of the sensors (standard deviations, Gaussian). Defaults are rough figures for a
+    Flow deck v2 indoors over a textured floor: x/y drift a random walk of 1 cm/sqrt(s)
+    (optical-flow integration error), velocity noise 2 cm/s, attitude noise 0.3 deg,
+    VL53L1x range noise 3 mm (datasheet: a few mm in short mode), VL53L5CX zone noise 10 mm."""
+
+    pos_drift_m_per_sqrt_s: float = 0.01
+    vel_noise_m_s: float = 0.02
+    att_noise_rad: float = math.radians(0.3)
+    zrange_noise_mm: float = 3.0
+    tof_noise_mm: float = 10.0
+
+    @classmethod
+    def none(cls) -> "SensorNoise":
+        """Exact sensors."""
+        return cls(0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def is_exact(self) -> bool:
+        return not any((self.pos_drift_m_per_sqrt_s, self.vel_noise_m_s, self.att_noise_rad,
+                        self.zrange_noise_mm, self.tof_noise_mm))
+
+
+class FlowDeckEstimator:
+    """The firmware's state estimate with a Flow deck v2: truth + x/y drift (random walk, per drone)
+    + white noise on z (from the ToF range), velocity and attitude. est [N, 9], same convention as
+    the state."""
+
+    def __init__(self, n: int, noise: SensorNoise = SensorNoise(), rng: np.random.Generator | int | None = 0):
+        self.n = int(n)
+        self.noise = noise
+        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        self.drift_m = np.zeros((self.n, 2))
+
+    def reset(self) -> None:
+        self.drift_m[:] = 0.0
+
+    def estimate(self, state, dt_s: float) -> np.ndarray:
+        """Advance the drift by dt_s and return the estimate of state [N, 9]."""
+        nz = self.noise
+        est = np.array(state, dtype=np.float64, copy=True)
+        if est.shape != (self.n, STATE_DIM):
+            raise ValueError(f"state must be [{self.n}, {STATE_DIM}], got {est.shape}")
+        if nz.pos_drift_m_per_sqrt_s > 0.0:
+            self.drift_m += (nz.pos_drift_m_per_sqrt_s * math.sqrt(dt_s)) * self.rng.standard_normal((self.n, 2))
+        est[:, X:Y + 1] += self.drift_m
+        if nz.zrange_noise_mm > 0.0:
+            est[:, Z] += (nz.zrange_noise_mm * 1e-3) * self.rng.standard_normal(self.n)
+        if nz.vel_noise_m_s > 0.0:
+            est[:, VX:VX + 3] += nz.vel_noise_m_s * self.rng.standard_normal((self.n, 3))
+        if nz.att_noise_rad > 0.0:
+            est[:, ROLL:YAW + 1] += nz.att_noise_rad * self.rng.standard_normal((self.n, 3))
+        return est
+
+
+def zrange_mm(state, noise: SensorNoise | None = None, rng: np.random.Generator | None = None) -> np.ndarray:
+    """Down-facing ToF range (mm), uint16 [N]: the distance from the drone's centre to the floor
+    along the tilted body -z axis, z / (cos roll cos pitch); ZRANGE_MAX_MM when out of range or
+    when the sensor does not face the floor."""
+    c = np.cos(state[:, ROLL]) * np.cos(state[:, PITCH])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(c > 1e-3, state[:, Z] / np.maximum(c, 1e-3), np.inf) * 1000.0
+    valid = r < ZRANGE_MAX_MM
+    if noise is not None and noise.zrange_noise_mm > 0.0:
+        if rng is None:
+            raise ValueError("zrange_mm: noise given without rng")
+        r = r + noise.zrange_noise_mm * rng.standard_normal(r.shape)
+    r = np.where(valid, np.clip(r, 0.0, ZRANGE_MAX_MM), ZRANGE_MAX_MM)
+    return np.rint(r).astype(np.uint16)
+
+
+def tof_zone_offsets_rad(n_zones: int = 8, fov_deg: float = 45.0) -> np.ndarray:
+    """Centre angle of each zone relative to the heading (rad, counter-clockwise positive):
+    zone 0 is the leftmost (+y side), zone n-1 the rightmost."""
+    w = math.radians(fov_deg) / n_zones
+    return math.radians(fov_deg) / 2.0 - (np.arange(n_zones) + 0.5) * w
+
+
+def tof_row_mm(state, scene: Scene, noise: SensorNoise | None = None, rng: np.random.Generator | None = None,
+               n_zones: int = 8, fov_deg: float = 45.0, max_range_mm: int = 4000) -> np.ndarray:
+    """The 8-zone row of a forward-facing VL53L5CX (mm), uint16 [N, n_zones].
+
+    Horizontal-plane ray cast from the drone's centre at heading yaw against the cylinders and
+    the arena walls (tilt, floor and ceiling ignored). Each zone covers fov_deg / n_zones of the
+    field of view (zone 0 leftmost = +y side) and reports the nearest hit over its whole angular
+    width: computed exactly (the limit of infinitely many sub-rays), because the nearest point of
+    a circle (or a wall line) within a wedge lies on the ray closest in angle to the circle's
+    centre (the wall's normal). No hit within max_range_mm -> max_range_mm.
+    """
+    s = state
+    n = s.shape[0]
+    off = tof_zone_offsets_rad(n_zones, fov_deg)  # [Z]
+    hw = math.radians(fov_deg) / n_zones / 2.0
+    t = np.empty((n, n_zones))
+    for i in range(0, n, _CHUNK):  # chunks keep the temporaries in cache
+        j = min(n, i + _CHUNK)
+        t[i:j] = _tof_dist_m(s[i:j, X], s[i:j, Y], s[i:j, YAW], scene, off, hw)
+    mm = t * 1000.0
+    valid = mm < max_range_mm
+    if noise is not None and noise.tof_noise_mm > 0.0:
+        if rng is None:
+            raise ValueError("tof_row_mm: noise given without rng")
+        mm = mm + noise.tof_noise_mm * rng.standard_normal(mm.shape)
+    mm = np.where(valid, np.clip(mm, 0.0, max_range_mm), max_range_mm)
+    return np.rint(mm).astype(np.uint16).reshape(n, n_zones)
+
+
+_CHUNK = 2048
+
+
+def _tof_dist_m(px, py, yaw, scene: Scene, off, hw):
+    """Nearest hit distance (m, inf for none) per zone, [n, Z]; see tof_row_mm."""
+    n = px.shape[0]
+    ch, sh = math.cos(hw), math.sin(hw)
+    cyw, syw = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    co, so = np.cos(off), np.sin(off)
+    ux = cyw * co - syw * so  # [N, Z] unit vectors of the zone centre directions (world)
+    uy = syw * co + cyw * so
+    # A target direction at angle delta from a zone's centre: the zone's nearest ray is at
+    # g = max(|delta| - hw, 0) from it. With dot = cos(delta), crs = |sin(delta)| (times the
+    # distance D): D sin g = max(crs ch - dot sh, 0), D cos g = dot ch + crs sh (or D if g = 0).
+    # Walls: outward normals +x, +y, -x, -y; the nearest ray over a zone is the one closest to
+    # the normal, at distance d / cos g.
+    (lx, ly), (hx, hy) = scene.arena_lo_m, scene.arena_hi_m
+    t = np.full((n, off.shape[0]), np.inf)
+    aux, auy = np.abs(ux), np.abs(uy)
+    for dist, dot, crs in ((hx - px, ux, auy), (hy - py, uy, aux), (px - lx, -ux, auy), (py - ly, -uy, aux)):
+        sg = crs * ch - dot * sh
+        cg = np.where(sg > 0.0, dot * ch + crs * sh, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tw = np.where(cg > 1e-12, np.maximum(dist, 0.0)[:, None] / cg, np.inf)
+        np.minimum(t, tw, out=t)
+    if scene.cylinders:
+        c, r = _cyl_arrays(scene)
+        for (cx, cy), rc in zip(c.tolist(), r.tolist()):
+            np.minimum(t, _cyl_hits(px, py, ux, uy, cx, cy, rc, ch, sh), out=t)
+    return t
+
+
+def _cyl_hits(px, py, ux, uy, cx, cy, r, ch, sh):
+    """Nearest hit per zone [n, Z] of one cylinder (inf for none); see tof_row_mm."""
+    wx = (cx - px)[:, None]  # [n, 1]
+    wy = (cy - py)[:, None]
+    d2 = wx * wx + wy * wy
+    dot = ux * wx + uy * wy  # [n, Z] = D cos(delta)
+    crs = np.abs(ux * wy - uy * wx)  # D |sin(delta)|
+    sg = np.maximum(crs * ch - dot * sh, 0.0)  # D sin g
+    cg = np.where(sg > 0.0, dot * ch + crs * sh, np.sqrt(d2))  # D cos g
+    disc = r * r - sg * sg
+    hit = (disc >= 0.0) & (cg > 0.0)
+    tc = np.where(hit, cg - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+    return np.where(d2 < r * r, 0.0, tc)  # inside the cylinder: 0
+
+class Battery:
+    """A 1S 250 mAh LiPo (the Crazyflie 2.1 stock battery), batched over N.
+
+    Open-circuit voltage: a piecewise-linear LiPo curve of the state of charge (4.20 V full,
+    3.70 V nominal around the middle, 3.30 V near empty, 3.00 V empty); terminal voltage
+    vbat = ocv(soc) - r_int * current, with current = idle + hover_current * (F / F_hover)^1.5
+    (momentum theory: rotor power ~ thrust^1.5). Defaults give ~2.1 A at hover, so a full
+    battery lasts ~7 min of hover (0.25 Ah / 2.14 A), and sag of ~0.25 V at hover.
+    """
+
+    _SOC = np.array([0.0, 0.05, 0.1, 0.2, 0.5, 0.8, 0.95, 1.0])
+    _OCV = np.array([3.00, 3.30, 3.50, 3.62, 3.75, 3.95, 4.10, 4.20])
+
+    def __init__(self, n: int, params: DroneParams = DroneParams(), capacity_mah: float = 250.0,
+                 r_int_ohm: float = 0.12, hover_current_a: float = 2.06, idle_current_a: float = 0.08,
+                 soc0: float = 1.0):
+        self.n = int(n)
+        self.params = params
+        self.capacity_c = capacity_mah * 3.6  # coulombs
+        self.r_int_ohm = r_int_ohm
+        self.hover_current_a = hover_current_a
+        self.idle_current_a = idle_current_a
+        self._f_hover = params.mass_kg * params.gravity_m_s2
+        self.soc = np.full(self.n, float(soc0))
+
+    def current_a(self, thrust_pwm) -> np.ndarray:
+        f = self.params.thrust_n(thrust_pwm)
+        return self.idle_current_a + self.hover_current_a * (f / self._f_hover) ** 1.5
+
+    def step(self, thrust_pwm, dt_s: float) -> None:
+        """Discharge by the current drawn at thrust_pwm [N] over dt_s."""
+        self.soc = np.maximum(self.soc - self.current_a(thrust_pwm) * dt_s / self.capacity_c, 0.0)
+
+    def ocv_v(self) -> np.ndarray:
+        return np.interp(self.soc, self._SOC, self._OCV)
+
+    def vbat_v(self, thrust_pwm=0.0) -> np.ndarray:
+        """Terminal voltage (V) [N] under the load of thrust_pwm (0 = motors off)."""
+        i = np.broadcast_to(self.current_a(thrust_pwm), self.soc.shape)
+        return self.ocv_v() - self.r_int_ohm * i
