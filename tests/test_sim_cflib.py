@@ -398,3 +398,30 @@ def test_random_datagrams_never_crash_the_udp_server(udp_sim):
         assert scf.cf.param.get_value("deck.bcFlow2") == "1"
     finally:
         scf.close_link()
+
+
+def test_udp_synclogger_and_param_write(udp_sim):
+    from cflib.crazyflie.log import LogConfig
+    from cflib.crazyflie.syncLogger import SyncLogger
+
+    scf = open_link(udp_sim.uri)
+    try:
+        wait_params(scf)
+        conf = LogConfig(name="tof", period_in_ms=10)
+        for i in range(8):
+            conf.add_variable(f"tofrow.d{i}", "uint16_t")
+        stamps = []
+        with SyncLogger(scf, conf) as logger:      # real time: samples keep coming
+            for ts, data, _ in logger:
+                stamps.append(ts)
+                assert all(0 < data[f"tofrow.d{i}"] <= 4000 for i in range(8))
+                if len(stamps) == 20:
+                    break
+        assert all(b - a == 10 for a, b in zip(stamps, stamps[1:]))
+        scf.cf.param.set_value("sim.autoResetS", 1.5)
+        deadline = time.monotonic() + 5
+        while udp_sim.drone.fw.config.auto_reset_s != 1.5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert udp_sim.drone.fw.config.auto_reset_s == 1.5
+    finally:
+        scf.close_link()
