@@ -40,6 +40,23 @@ THRUST_MAX_PWM = 60000
 DEG = math.pi / 180.0
 
 
+@dataclass(frozen=True)
+class AppInputs:
+    """What an onboard app reads, in the firmware's log conventions."""
+    t_s: float
+    state: tuple      # stateEstimate x, y, z (m), vx, vy, vz (m/s), roll, pitch (legacy: + nose up), yaw (deg)
+    tof_mm: tuple     # tofrow d0..d7 (mm)
+
+
+class OnboardApp:
+    """An onboard app: `step(inputs)` at 100 Hz returns None (leave control to the radio) or
+    (roll_deg, wire_pitch_deg, z_m): an attitude with height hold, in the firmware's own sense
+    (wire pitch positive = nose up), as `commanderSetSetpoint` would receive it."""
+
+    def step(self, inputs: AppInputs):  # pragma: no cover - interface
+        raise NotImplementedError
+
+
 class Mode:
     OFF = "off"              # motors stopped (boot, stop setpoint, emergency stop)
     RPYT = "rpyt"            # attitude + raw thrust
@@ -77,6 +94,7 @@ class Firmware:
         self.seed = seed
         self.config = config or FirmwareConfig()
         self.noise_scale = 1.0
+        self.app: OnboardApp | None = None
         self.reset(seed)
 
     # ------------------------------------------------------------------ lifecycle
@@ -238,6 +256,8 @@ class Firmware:
                 return
         if self.tick % TICKS_PER_CONTROL == 0:
             sp = self._effective_setpoint()
+            if self.app is not None and not (self.emergency_stopped or self.supervisor_locked):
+                sp = self._run_app(sp)
             if self.emergency_stopped or self.supervisor_locked:
                 sp = Setpoint()
             self._position_loop(sp)
@@ -261,6 +281,31 @@ class Firmware:
             self.tof_mm = sensors.tof_row_mm(self.state, self.scene, self._scaled_noise(), self._rng)[0]
             self.zrange_mm = int(sensors.zrange_mm(self.state, self._scaled_noise(), self._rng)[0])
             self.vbat_v = float(self._battery.vbat_v(self._thrust_pwm)[0])
+
+    # ------------------------------------------------------------------ onboard apps
+    def set_app(self, app: "OnboardApp | None") -> None:
+        """Run `app` on board at 100 Hz, as an out-of-tree firmware app would (None removes it)."""
+        self.app = app
+
+    def _run_app(self, crtp_sp: Setpoint) -> Setpoint:
+        """The app sees what an app on the drone sees (the log conventions) and may take over.
+
+        Like `commanderSetSetpoint` with a priority above CRTP: while the app returns a
+        setpoint it wins; when it returns None, the radio's setpoint (and its watchdog) rule.
+        """
+        est = self.estimate[0]
+        inputs = AppInputs(
+            t_s=self.t_s,
+            state=(est[dynamics.X], est[dynamics.Y], est[dynamics.Z], est[dynamics.VX], est[dynamics.VY],
+                   est[dynamics.VZ], est[dynamics.ROLL] / DEG, -est[dynamics.PITCH] / DEG, est[dynamics.YAW] / DEG),
+            tof_mm=tuple(int(v) for v in self.tof_mm))
+        out = self.app.step(inputs)
+        if out is None:
+            return crtp_sp
+        roll_deg, wire_pitch_deg, z_m = out
+        if not all(math.isfinite(v) for v in out):
+            return Setpoint(Mode.ZDISTANCE, z_m=self.scene.flight_height_m)   # fail safe: level hover
+        return Setpoint(Mode.ZDISTANCE, roll_deg * DEG, -wire_pitch_deg * DEG, 0.0, z_m=z_m)
 
     # ------------------------------------------------------------------ outputs
     @property

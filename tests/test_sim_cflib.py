@@ -425,3 +425,29 @@ def test_udp_synclogger_and_param_write(udp_sim):
         assert udp_sim.drone.fw.config.auto_reset_s == 1.5
     finally:
         scf.close_link()
+
+
+def test_onboard_app_takes_over_and_fails_safe_on_nan(sim_link):
+    from crazy_safegil.sim.firmware import OnboardApp
+
+    class Forward(OnboardApp):
+        def __init__(self):
+            self.out = (0.0, -5.0, 0.5)          # wire pitch -5 deg = user pitch +5: forward
+            self.seen = []
+
+        def step(self, inputs):
+            self.seen.append(inputs)
+            return self.out
+
+    uri = lockstep_uri("empty")
+    drone = sim_link.get_drone(uri)
+    app = Forward()
+    drone.fw.set_app(app)
+    drone.advance(2.0)
+    assert drone.fw.state[0, dynamics.X] > drone.fw.scene.start_hi_m[0] + 0.3
+    assert len(app.seen) == 200 and len(app.seen[-1].tof_mm) == 8
+    app.out = (float("nan"), 0.0, 0.5)
+    x = drone.fw.state[0, dynamics.X]
+    drone.advance(1.0)
+    assert abs(drone.fw.state[0, dynamics.PITCH]) < math.radians(0.5)   # levelled, hovering
+    assert drone.fw.state[0, dynamics.Z] == pytest.approx(0.5, abs=0.1)

@@ -1,0 +1,80 @@
+"""The columns of a recorded flight dataset (LeRobotDataset v3 layout, one row per 100 Hz step).
+
+Units: positions m, velocities m/s, angles deg, times s, ToF zones m. Every
+array column is a fixed-size list of float32 so that readers get [N, k] arrays.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pyarrow as pa
+
+CODEBASE_VERSION = "v3.0"
+ROBOT_TYPE = "crazyflie2.1+flow2+vl53l5cx-row"
+FPS = 100
+
+STATE_NAMES = ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw"]
+TOF_NAMES = [f"d{i}" for i in range(8)]
+ROLL_PITCH = ["roll", "pitch"]
+
+
+@dataclass(frozen=True)
+class Feature:
+    name: str
+    dtype: str                 # LeRobot dtype name: float32, int64, bool
+    shape: tuple[int, ...]
+    names: list[str] | None
+    unit: str
+    doc: str
+
+    def arrow_type(self) -> pa.DataType:
+        base = {"float32": pa.float32(), "int64": pa.int64(), "bool": pa.bool_()}[self.dtype]
+        return pa.list_(base, self.shape[0]) if self.shape != (1,) else base
+
+
+FEATURES: tuple[Feature, ...] = (
+    Feature("timestamp", "float32", (1,), None, "s", "time since the episode started (firmware clock)"),
+    Feature("frame_index", "int64", (1,), None, "", "step within the episode"),
+    Feature("episode_index", "int64", (1,), None, "", "episode"),
+    Feature("index", "int64", (1,), None, "", "row over the whole dataset"),
+    Feature("task_index", "int64", (1,), None, "", "index into meta/tasks"),
+    Feature("observation.state", "float32", (9,), STATE_NAMES, "m, m/s, deg",
+            "flow-deck state estimate; pitch in the cflib user sense (positive = forward)"),
+    Feature("observation.tof", "float32", (8,), TOF_NAMES, "m", "8-zone ToF row, d0 leftmost; 4.0 = nothing"),
+    Feature("action", "float32", (2,), ROLL_PITCH, "deg", "the pilot's roll and pitch: the BC label"),
+    Feature("guidance.d", "float32", (2,), ROLL_PITCH, "deg", "injected roll and pitch disturbance"),
+    Feature("guidance.dbar", "float32", (1,), None, "", "disturbance level of this step, in [0, dmax]"),
+    Feature("guidance.value", "float32", (1,), None, "m", "guidance value V(x; dbar); NaN without guidance"),
+    Feature("command.applied", "float32", (2,), ROLL_PITCH, "deg", "roll and pitch sent to the drone"),
+    Feature("command.z", "float32", (1,), None, "m", "height setpoint sent"),
+    Feature("loop.dt", "float32", (1,), None, "s", "time since the previous step (loop timing)"),
+    Feature("flag.crashed", "bool", (1,), None, "", "the drone reported a crash"),
+    Feature("flag.filter", "bool", (1,), None, "", "the last-resort safety filter was engaged"),
+    Feature("flag.link_lost", "bool", (1,), None, "", "no telemetry within the link timeout"),
+)
+FEATURE_BY_NAME = {f.name: f for f in FEATURES}
+FRAME_SCHEMA = pa.schema([pa.field(f.name, f.arrow_type()) for f in FEATURES])
+
+EPISODE_SCHEMA = pa.schema([
+    pa.field("episode_index", pa.int64()),
+    pa.field("length", pa.int64()),
+    pa.field("dataset_from_index", pa.int64()),
+    pa.field("dataset_to_index", pa.int64()),
+    pa.field("data/chunk_index", pa.int64()),
+    pa.field("data/file_index", pa.int64()),
+    pa.field("tasks", pa.list_(pa.string())),
+    # Ours: how the episode ended and how it was flown.
+    pa.field("status", pa.string()),          # complete | interrupted (recovered from the journal)
+    pa.field("outcome", pa.string()),         # goal | crashed | timeout | stopped | link_lost
+    pa.field("scene", pa.string()),
+    pa.field("pilot", pa.string()),
+    pa.field("seed", pa.int64()),
+    pa.field("guided", pa.bool_()),
+    pa.field("dmax", pa.float32()),
+])
+
+
+def features_json() -> dict:
+    """The `features` block of meta/info.json."""
+    return {f.name: {"dtype": f.dtype, "shape": list(f.shape), "names": f.names, "unit": f.unit,
+                     "description": f.doc} for f in FEATURES}
