@@ -20,24 +20,31 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("crazy_safegil.sim.cli", "serve a simulated Crazyflie over UDP on 127.0.0.1"),
     "reach": ("crazy_safegil.reach.cli", "solve a parameter-conditioned HJI avoid problem on a grid"),
     "reach-plot": ("crazy_safegil.reach.cli", "plot a BRT slice with optimal-disturbance arrows"),
+    "study": ("crazy_safegil.study.cli", "reproduce the paper's navigation and taxiing studies"),
+    "guidance": ("crazy_safegil.guidance.cli", "build, check and plot the Crazyflie guidance model"),
+    "fly": ("crazy_safegil.teleop.cli", "fly a Crazyflie (gamepad, keyboard or scripted) and record a dataset"),
+    "data": ("crazy_safegil.dataset.cli", "summarise or validate a recorded dataset"),
+    "train": ("crazy_safegil.train.cli", "train the onboard BC policy from recorded datasets"),
+    "export": ("crazy_safegil.export.cli", "export a trained policy to ONNX and C arrays"),
+    "sim-eval": ("crazy_safegil.export.cli", "fly an exported C policy on board the simulator"),
+    "flash": ("crazy_safegil.export.cli", "flash a firmware image to a Crazyflie over the radio"),
     "demo": ("crazy_safegil.demo", "the end-to-end demo (what `make demo` runs)"),
 }
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser; with `only`, just that command's module is imported (others get placeholders)."""
     parser = argparse.ArgumentParser(prog="safegil", description="SAFE-GIL for the Crazyflie.")
     parser.add_argument("--version", action="version", version=f"safegil {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    registered = set()
+    wanted = {m for n, (m, _) in COMMANDS.items() if only is None or n == only}
+    for module in dict.fromkeys(m for m, _ in COMMANDS.values()):
+        if module in wanted:
+            importlib.import_module(module).register(sub)
     for name, (module, help_text) in COMMANDS.items():
-        if only is not None and name != only:
+        if module not in wanted:
             # Cheap placeholder so `safegil --help` lists every command without importing it.
             sub.add_parser(name, help=help_text)
-            continue
-        if module in registered:
-            continue
-        importlib.import_module(module).register(sub)
-        registered.add(module)
     return parser
 
 
