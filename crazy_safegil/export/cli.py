@@ -1,0 +1,124 @@
+"""`safegil export`, `safegil sim-eval` and `safegil flash`."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "export", help="export a trained policy to ONNX and C arrays",
+        description="Write the policy of RUN_DIR as ONNX and as C99 (policy.h, policy_weights.c, policy.c) for "
+                    "firmware_policy/. The C is compiled on the host and checked against onnxruntime.")
+    p.add_argument("run", metavar="RUN_DIR", help="a run directory written by `safegil train`")
+    p.add_argument("--onnx", metavar="FILE.onnx")
+    p.add_argument("--c", dest="c_dir", metavar="DIR", help="folder for the three C files")
+    p.add_argument("--check", type=int, default=10000, metavar="N",
+                   help="compare the host-built C with onnxruntime on N seeded inputs (0: skip; default 10000)")
+    p.set_defaults(func=run_export)
+
+    e = subparsers.add_parser(
+        "sim-eval", help="fly an exported C policy on board the simulator",
+        description="Compile the exported C policy on the host and fly it as the onboard app of N simulated "
+                    "Crazyflies (batched, 100 Hz, on their own simulated sensors). Prints and writes (JSON) the "
+                    "collision rate, goal rate and closest approaches.")
+    e.add_argument("--policy-c", required=True, metavar="DIR", help="folder written by `safegil export --c`")
+    e.add_argument("--scene", required=True, help="w11, w22, w23, w22c, empty or a scene .json")
+    e.add_argument("--trials", type=int, default=20)
+    e.add_argument("--seed-base", type=int, default=0, help="trial k starts from seed B + k")
+    e.add_argument("--max-time", type=float, default=20.0, help="s per trial")
+    e.add_argument("--max-angle", type=float, default=15.0, help="deg: the app's angle cap (safegil.maxAngle)")
+    e.add_argument("--noise", type=float, default=1.0, help="sensor noise scale (0 = exact sensors)")
+    e.add_argument("--out", metavar="FILE.json", help="default out/sim_eval/SCENE-seedB.json")
+    e.add_argument("--torch-run", metavar="RUN_DIR", help="also fly the torch policy of RUN_DIR on the same trials")
+    e.set_defaults(func=run_sim_eval)
+
+    f = subparsers.add_parser(
+        "flash", help="flash a firmware image to a Crazyflie over the radio",
+        description="Flash FIRMWARE.bin (e.g. crazyflie-firmware/build/cf2.bin built with firmware_policy/) to the "
+                    "STM32 with cflib's bootloader, then read it back to verify.")
+    f.add_argument("image", metavar="FIRMWARE.bin")
+    f.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7 or usb://0")
+    f.add_argument("--no-verify", action="store_true", help="skip reading the image back")
+    f.set_defaults(func=run_flash)
+
+
+def run_export(args) -> int:
+    from crazy_safegil.export.writer import export_run
+
+    r = export_run(args.run, args.onnx, args.c_dir)
+    if args.onnx:
+        print(f"wrote {args.onnx} (onnxruntime vs torch max |diff| {r['onnx_vs_torch_max_abs_deg']:.2g} deg)")
+    if args.c_dir:
+        print(f"wrote {args.c_dir}/policy.h, policy_weights.c, policy.c ({r['n_in']} inputs: "
+              f"{','.join(r['features'])}; {r['macs']} multiply-adds)")
+        if args.check > 0:
+            import numpy as np
+            import onnx
+
+            from crazy_safegil.export.fold import fold
+            from crazy_safegil.export.host import CPolicy
+            from crazy_safegil.export.onnx_io import to_onnx_bytes
+            from crazy_safegil.export.writer import onnx_outputs, sample_inputs
+            from crazy_safegil.train.policy import load_run
+
+            model, config = load_run(args.run)
+            folded = fold(model, config["features"])
+            x = sample_inputs(folded, args.check, seed=0)
+            ref = onnx_outputs(to_onnx_bytes(folded) if not args.onnx else
+                               onnx.load(args.onnx).SerializeToString(), x)
+            got = CPolicy(args.c_dir).forward(x)
+            ok = np.allclose(got, ref, rtol=1e-4, atol=1e-5)
+            print(f"host C (cc -std=c99 -Wall -Wextra -Werror) vs onnxruntime on {args.check} inputs: max |diff| "
+                  f"{np.abs(got - ref).max():.2g} deg: {'ok' if ok else 'MISMATCH'}")
+            if not ok:
+                return 1
+    return 0
+
+
+def run_sim_eval(args) -> int:
+    from crazy_safegil.errors import UserError
+    from crazy_safegil.export.evaluate import fly_batch, write_json
+    from crazy_safegil.export.host import CPolicy
+    from crazy_safegil.export.onboard import CController, TorchController
+    from crazy_safegil.sim.scene import load_scene
+
+    if args.trials < 1:
+        raise UserError(f"--trials must be >= 1, got {args.trials}")
+    scene = load_scene(args.scene)
+    policy = CPolicy(args.policy_c)
+    res = fly_batch(CController(policy, args.max_angle), scene, args.trials, args.seed_base, args.max_time,
+                    args.noise)
+    out = Path(args.out or f"out/sim_eval/{scene.name}-seed{args.seed_base}.json")
+    extra = {"policy_c": str(args.policy_c), "max_angle_deg": args.max_angle, "noise_scale": args.noise,
+             "max_time_s": args.max_time}
+    if args.torch_run:
+        from crazy_safegil.train.policy import load_run
+
+        model, config = load_run(args.torch_run)
+        tres = fly_batch(TorchController(model, config["features"], args.max_angle), scene, args.trials,
+                         args.seed_base, args.max_time, args.noise)
+        extra["torch"] = {k: v for k, v in tres.summary().items() if k != "outcome"}
+        extra["torch"]["outcome"] = tres.outcome
+    s = write_json(res, out, extra)
+    cl = s["closest_approach_m"]
+    print(f"{scene.name}: {args.trials} trials (seeds {args.seed_base}..{args.seed_base + args.trials - 1}), "
+          f"C policy {args.policy_c} on board")
+    print(f"  collision rate {s['collision_rate']:.0%}, goal rate {s['goal_rate']:.0%}, "
+          f"timeouts {s['timeout_rate']:.0%}" + (f"; collisions {s['collisions']}" if s["collisions"] else ""))
+    if cl["min"] is not None:
+        print(f"  closest approach to an obstacle: min {cl['min']:.3f} m, median {cl['median']:.3f} m")
+    if args.torch_run:
+        t = extra["torch"]
+        print(f"  torch policy, same trials: collision rate {t['collision_rate']:.0%}, goal rate {t['goal_rate']:.0%}")
+    print(f"wrote {out}")
+    return 0
+
+
+def run_flash(args) -> int:
+    from crazy_safegil.export.flash import flash
+
+    r = flash(args.image, args.uri, verify_after=not args.no_verify, out=sys.stderr)
+    print(f"flashed {r['bytes']} bytes ({r['pages']} pages) to {args.uri}"
+          + (", verified" if r["verified"] else " (not verified)") + "; the Crazyflie restarts into the new firmware")
+    return 0

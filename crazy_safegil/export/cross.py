@@ -1,0 +1,89 @@
+"""The generated C for the Crazyflie's STM32F405 (Cortex-M4F, 168 MHz): cross-compilation with
+arm-none-eabi-gcc, flash and RAM use, FLOPs and an estimated inference time.
+
+Flash = .text + .rodata + .data of policy.o and policy_weights.o (what the policy adds to the
+firmware image), RAM = .data + .bss (the two static activation buffers). The objects must not
+call any helper: no soft-float double routines (__aeabi_d*), no libm, no malloc.
+
+Inference time is a cycle model (no drone here to time it; the app logs the measured time as
+`safegil.us` on the real one). Per multiply-add of the 4x-unrolled inner loop: two VLDR, VMUL,
+VADD and a quarter of the loop's add/compare/branch, ~6 cycles, plus ~1.25 cycles of flash
+wait states (weights stream from flash through the ART cache: one 5-wait-state miss per
+128-bit line of 4 floats) = 7.5; per tanh ~50 (about 25 FPU instructions and a 14-cycle VDIV);
+per neuron ~12 (bias load, activation dispatch, store); per input ~15 (finite check and clamp);
+~200 per call. Published Cortex-M4 timings (VLDR 2, VMUL/VADD 1, VDIV 14, taken branch 2-4
+cycles) put this on the conservative side.
+"""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+from crazy_safegil.export import ExportError
+from crazy_safegil.export.host import check_c_dir
+
+ARM_CC, ARM_SIZE, ARM_NM = "arm-none-eabi-gcc", "arm-none-eabi-size", "arm-none-eabi-nm"
+MCU_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
+ARM_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion", "-O2",
+             "-ffunction-sections", "-fdata-sections", *MCU_FLAGS)
+CPU_HZ = 168e6
+CYCLES = {"mac": 7.5, "tanh": 50.0, "neuron": 12.0, "input": 15.0, "call": 200.0}
+TANH_FLOPS = 21           # 6 FMA-like steps (12) + 1 mul in p, 3 in q (6), 1 div, x*x
+GOAL_MS, GOAL_FLASH_BYTES = 0.2, 16 * 1024
+INSTALL_HINT = "install it with `apt-get install gcc-arm-none-eabi` (or tools/install_system_deps.sh)"
+
+
+def arm_toolchain() -> str | None:
+    """Path of arm-none-eabi-gcc when the toolchain (gcc, size, nm) is installed, else None."""
+    if all(shutil.which(t) for t in (ARM_CC, ARM_SIZE, ARM_NM)):
+        return shutil.which(ARM_CC)
+    return None
+
+
+def cross_compile(c_dir, build_dir) -> dict:
+    """Compile policy.c and policy_weights.c for the Cortex-M4F; sizes and undefined symbols."""
+    c_dir = check_c_dir(c_dir)
+    if arm_toolchain() is None:
+        raise ExportError(f"{ARM_CC} not found; {INSTALL_HINT}")
+    build = Path(build_dir)
+    build.mkdir(parents=True, exist_ok=True)
+    objs = []
+    for src in ("policy.c", "policy_weights.c"):
+        obj = build / src.replace(".c", ".o")
+        r = subprocess.run([ARM_CC, *ARM_FLAGS, "-I", str(c_dir), "-c", str(c_dir / src), "-o", str(obj)],
+                           capture_output=True, text=True)
+        if r.returncode:
+            raise ExportError(f"{ARM_CC} failed on {src}: {'; '.join(r.stderr.strip().splitlines()[:3])}")
+        objs.append(obj)
+    sizes = {}
+    for obj in objs:
+        out = subprocess.run([ARM_SIZE, "-B", str(obj)], capture_output=True, text=True, check=True).stdout
+        text, data, bss = (int(v) for v in out.strip().splitlines()[1].split()[:3])
+        sizes[obj.name] = {"text": text, "data": data, "bss": bss}
+    nm = subprocess.run([ARM_NM, "-u", *map(str, objs)], capture_output=True, text=True, check=True).stdout
+    undefined = sorted({ln.split()[-1] for ln in nm.splitlines() if re.match(r"\s+U ", ln)} - {"policy_model"})
+    version = subprocess.run([ARM_CC, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
+    return {"compiler": version, "flags": " ".join(ARM_FLAGS), "objects": sizes,
+            "flash_bytes": sum(s["text"] + s["data"] for s in sizes.values()),
+            "ram_bytes": sum(s["data"] + s["bss"] for s in sizes.values()),
+            "undefined_symbols": undefined}
+
+
+def cost(layers) -> dict:
+    """FLOPs and the cycle-model time of one policy_forward. layers: [(n_in, n_out, activation)]."""
+    macs = sum(i * o for i, o, _ in layers)
+    tanh = sum(o for _, o, a in layers if a == "tanh")
+    relu = sum(o for _, o, a in layers if a == "relu")
+    neurons = sum(o for _, o, _ in layers)
+    n_in = layers[0][0]
+    flops = 2 * macs + TANH_FLOPS * tanh + relu + 2 * n_in
+    cycles = (CYCLES["mac"] * macs + CYCLES["tanh"] * tanh + CYCLES["neuron"] * neurons
+              + CYCLES["input"] * n_in + CYCLES["call"])
+    return {"macs": macs, "tanh": tanh, "flops": flops, "cycles_est": int(round(cycles)),
+            "time_ms_est_168mhz": cycles / CPU_HZ * 1e3}
+
+
+def layers_of(policy) -> list[tuple[int, int, str]]:
+    return [(la.weight.shape[1], la.weight.shape[0], la.activation) for la in policy.layers]

@@ -1,0 +1,131 @@
+"""The generated C on the host: compiled with `cc -std=c99 -Wall -Wextra -Werror` into a shared
+library (plus a small batch shim) and called through ctypes. The same policy.c and
+policy_weights.c go into the firmware, so the simulator flies the very code the drone runs.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from crazy_safegil.export import ExportError
+
+C_FILES = ("policy.h", "policy_weights.c", "policy.c")
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2")
+
+# Host-only: loops over many drones so that one ctypes call serves a whole batch.
+SHIM = r"""#include "policy.h"
+
+void policy_forward_batch(int n, const float *in, float *out);
+void policy_command_batch(int n, const float *state_log, const uint16_t *tof_mm, float max_angle_deg,
+                          float *cmd, int32_t *valid, float *outputs);
+
+void policy_forward_batch(int n, const float *in, float *out)
+{
+    int k;
+    for (k = 0; k < n; ++k) {
+        policy_forward(in + k * POLICY_INPUT_DIM, out + k * POLICY_OUTPUT_DIM);
+    }
+}
+
+void policy_command_batch(int n, const float *state_log, const uint16_t *tof_mm, float max_angle_deg,
+                          float *cmd, int32_t *valid, float *outputs)
+{
+    policy_io_t io;
+    int k, o;
+    for (k = 0; k < n; ++k) {
+        valid[k] = policy_command(state_log + 9 * k, tof_mm + 8 * k, max_angle_deg, &io);
+        cmd[2 * k] = io.roll_deg;
+        cmd[2 * k + 1] = io.wire_pitch_deg;
+        for (o = 0; o < POLICY_OUTPUT_DIM; ++o) {
+            outputs[k * POLICY_OUTPUT_DIM + o] = io.out[o];
+        }
+    }
+}
+"""
+
+
+def find_cc() -> str:
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return name
+    raise ExportError("no C compiler found (cc, gcc or clang); install one, e.g. `apt-get install gcc`")
+
+
+def check_c_dir(c_dir) -> Path:
+    c_dir = Path(c_dir)
+    missing = [f for f in C_FILES if not (c_dir / f).is_file()]
+    if missing:
+        raise ExportError(f"{c_dir} lacks {', '.join(missing)}; write it with `safegil export RUN --c {c_dir}`")
+    return c_dir
+
+
+def header_dims(c_dir) -> tuple[int, int]:
+    text = (Path(c_dir) / "policy.h").read_text()
+    dims = []
+    for key in ("POLICY_INPUT_DIM", "POLICY_OUTPUT_DIM"):
+        m = re.search(rf"#define {key} (\d+)", text)
+        if not m:
+            raise ExportError(f"{c_dir}/policy.h has no {key}; regenerate it with `safegil export`")
+        dims.append(int(m.group(1)))
+    return dims[0], dims[1]
+
+
+def compile_shared(c_dir, out_so, cc: str | None = None, extra_sources=()) -> Path:
+    """Build policy.c + policy_weights.c (+ extra sources) into a shared library, strict flags."""
+    c_dir = check_c_dir(c_dir)
+    cc = cc or find_cc()
+    cmd = [cc, *STRICT_FLAGS, "-fPIC", "-shared", "-I", str(c_dir), str(c_dir / "policy.c"),
+           str(c_dir / "policy_weights.c"), *map(str, extra_sources), "-o", str(out_so), "-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        first = "; ".join(r.stderr.strip().splitlines()[:3])
+        raise ExportError(f"compiling {c_dir} failed ({first}); regenerate it with `safegil export`")
+    return Path(out_so)
+
+
+class CPolicy:
+    """The exported C policy, loaded in this process."""
+
+    def __init__(self, c_dir, cc: str | None = None):
+        self.c_dir = check_c_dir(c_dir)
+        self.n_in, self.n_out = header_dims(self.c_dir)
+        with tempfile.TemporaryDirectory(prefix="safegil-policy-") as tmp:
+            shim = Path(tmp) / "host_batch.c"
+            shim.write_text(SHIM)
+            so = compile_shared(self.c_dir, Path(tmp) / "libpolicy.so", cc, [shim])
+            self.lib = ctypes.CDLL(str(so))       # stays mapped after the file is removed
+        f32p = np.ctypeslib.ndpointer(np.float32, flags="C_CONTIGUOUS")
+        u16p = np.ctypeslib.ndpointer(np.uint16, flags="C_CONTIGUOUS")
+        i32p = np.ctypeslib.ndpointer(np.int32, flags="C_CONTIGUOUS")
+        self.lib.policy_forward_batch.argtypes = [ctypes.c_int, f32p, f32p]
+        self.lib.policy_forward_batch.restype = None
+        self.lib.policy_command_batch.argtypes = [ctypes.c_int, f32p, u16p, ctypes.c_float, f32p, i32p, f32p]
+        self.lib.policy_command_batch.restype = None
+
+    def forward(self, x) -> np.ndarray:
+        """policy_forward on each row of x [N, n_in] (float32) -> [N, n_out]."""
+        x = np.ascontiguousarray(np.asarray(x, np.float32).reshape(-1, self.n_in))
+        out = np.empty((x.shape[0], self.n_out), np.float32)
+        self.lib.policy_forward_batch(x.shape[0], x, out)
+        return out
+
+    def command(self, state_log, tof_mm, max_angle_deg: float):
+        """policy_command on rows: state_log [N, 9] (firmware log convention), tof_mm [N, 8] ->
+        (roll_deg [N], wire_pitch_deg [N], valid [N] bool, raw outputs [N, 2])."""
+        s = np.ascontiguousarray(np.asarray(state_log, np.float32).reshape(-1, 9))
+        t = np.ascontiguousarray(np.clip(np.asarray(tof_mm), 0, 65535).astype(np.uint16).reshape(-1, 8))
+        n = s.shape[0]
+        if t.shape[0] != n:
+            raise ValueError(f"state_log has {n} rows, tof_mm {t.shape[0]}")
+        cmd = np.empty((n, 2), np.float32)
+        valid = np.empty(n, np.int32)
+        outs = np.empty((n, self.n_out), np.float32)
+        self.lib.policy_command_batch(n, s, t, float(max_angle_deg), cmd, valid, outs)
+        return cmd[:, 0], cmd[:, 1], valid.astype(bool), outs

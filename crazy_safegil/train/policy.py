@@ -1,0 +1,424 @@
+"""The onboard Crazyflie policy: input features, the MLP, and behaviour cloning from recorded datasets.
+
+Inputs (the choice, and why)
+----------------------------
+The policy sees a subset of 17 raw *sources*: the flow-deck state estimate x, y, z (m),
+vx, vy, vz (m/s), roll, pitch, yaw (deg; pitch in the cflib user sense, positive =
+forward) and the 8-zone ToF row d0..d7 (m, d0 leftmost, clipped to [0, 4], 4 = nothing).
+The default is ``y, vx, vy, d0..d7`` (11 inputs):
+
+- no x: the obstacles of every course sit at fixed x, so a policy given x learns "dodge
+  at x = 1.5 m" instead of "dodge what the ToF sees", and fails on a layout it has not
+  seen (w23, w22c). The ToF row carries where the obstacles are.
+- y stays: the goal box and the arena walls are at fixed y in every scene (goal centred
+  on y = 0, walls outside the ToF's 45 deg view), so y is the one absolute coordinate that
+  generalises: it brings the drone back to the centre line after a dodge.
+- vx, vy: the pilot tracks a speed; without them BC cannot damp.
+- no roll/pitch: the estimated attitude is the previous command, tracked within a few
+  tens of ms; given it, BC learns to copy its last output (the "copycat" shortcut) and
+  ignores the sensors.
+- no z, vz, yaw: height is held by the firmware and yaw stays 0 in these flights; they
+  carry no signal, only noise.
+Any other subset is one ``--features`` away (``x,y,vx,vy,tof``, ``state,tof`` ...).
+
+Model
+-----
+``PolicyMLP``: clamp inputs to [in_lo, in_hi] (the training range, widened), then issue 3's
+``BCPolicy`` (crazy_safegil.train.bc): normalise (mean/std of the training split), a tanh MLP
+(default 3 x 32: 11*32 + 2*32*32 + 32*2 = 2464 multiply-adds), de-normalise to degrees.
+Training is bc.train_bc (split by episode, seeded, best validation checkpoint). The statistics
+are buffers of the state dict, so ``model.pt`` alone reproduces the policy; the exporter folds
+them into the first and last layers.
+
+Outputs: roll and pitch (deg) in the cflib ``send_setpoint`` sense (positive pitch =
+forward, positive roll = towards -y), the dataset's ``action`` column.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from crazy_safegil.errors import UserError
+
+SOURCES = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw") + tuple(f"d{i}" for i in range(8))
+SOURCE_DOC = {
+    "x": ("m", "stateEstimate.x, world frame, forward"),
+    "y": ("m", "stateEstimate.y, world frame, left positive"),
+    "z": ("m", "stateEstimate.z, height"),
+    "vx": ("m/s", "stateEstimate.vx, world frame"),
+    "vy": ("m/s", "stateEstimate.vy, world frame"),
+    "vz": ("m/s", "stateEstimate.vz"),
+    "roll": ("deg", "stateEstimate.roll (positive = moving to -y, as cflib roll)"),
+    "pitch": ("deg", "cflib user pitch, positive = nose down = forward; = -stateEstimate.pitch"),
+    "yaw": ("deg", "stateEstimate.yaw"),
+    **{f"d{i}": ("m", f"ToF zone {i} ({'leftmost' if i == 0 else 'rightmost' if i == 7 else 'from the left'}), "
+                      f"tofrow.d{i} / 1000, clipped to [0, 4]; 4 = nothing") for i in range(8)},
+}
+GROUPS = {"tof": tuple(f"d{i}" for i in range(8)), "state": SOURCES[:9], "pos": ("x", "y", "z"),
+          "vel": ("vx", "vy", "vz"), "att": ("roll", "pitch", "yaw")}
+DEFAULT_FEATURES = ("y", "vx", "vy") + GROUPS["tof"]
+OUTPUTS = ("roll", "pitch")
+TOF_MAX_M = 4.0
+ACTIVATIONS = ("tanh", "relu")
+
+
+class TrainError(UserError):
+    """A training run that cannot go ahead as asked."""
+
+
+# ---------------------------------------------------------------------- features
+def parse_features(spec: str | list | tuple | None) -> tuple[str, ...]:
+    """'y,vx,vy,tof' -> ('y', 'vx', 'vy', 'd0', ..., 'd7'). Groups: tof, state, pos, vel, att."""
+    if spec is None:
+        return DEFAULT_FEATURES
+    items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else [str(s) for s in spec]
+    out: list[str] = []
+    for it in items:
+        if not it:
+            continue
+        names = GROUPS.get(it, (it,))
+        for n in names:
+            if n not in SOURCES:
+                raise TrainError(f"unknown feature {it!r}; choose from {', '.join(SOURCES)} "
+                                 f"or the groups {', '.join(GROUPS)}")
+            if n in out:
+                raise TrainError(f"feature {n!r} is listed twice in {spec!r}")
+            out.append(n)
+    if not out:
+        raise TrainError("no features given; e.g. --features y,vx,vy,tof")
+    return tuple(out)
+
+
+def source_index(features) -> list[int]:
+    return [SOURCES.index(f) for f in features]
+
+
+def raw_from_dataset(state: np.ndarray, tof_m: np.ndarray) -> np.ndarray:
+    """Dataset columns (observation.state [N,9] user sense, observation.tof [N,8] m) -> sources [N,17]."""
+    return np.concatenate([np.asarray(state, np.float32),
+                           np.clip(np.asarray(tof_m, np.float32), 0.0, TOF_MAX_M)], axis=1)
+
+
+def raw_from_log(state_log: np.ndarray, tof_mm: np.ndarray) -> np.ndarray:
+    """What the onboard app reads (stateEstimate in the firmware's log sense: pitch positive = nose up;
+    tofrow in mm) -> sources [N,17]. Mirrors policy_features() of the generated C."""
+    s = np.array(state_log, dtype=np.float32, copy=True).reshape(-1, 9)
+    s[:, 7] = -s[:, 7]
+    t = np.minimum(np.asarray(tof_mm, dtype=np.float32).reshape(-1, 8) * np.float32(0.001), np.float32(TOF_MAX_M))
+    return np.concatenate([s, t], axis=1)
+
+
+# ---------------------------------------------------------------------- model
+class PolicyMLP(nn.Module):
+    """clamp to [in_lo, in_hi] -> BCPolicy (normalise -> MLP -> de-normalise, deg).
+
+    The MLP and its normalisation are `crazy_safegil.train.bc.BCPolicy` (issue 3's BC), held
+    as `.bc`; this wrapper adds the input clamp the onboard code applies, so the torch model,
+    the ONNX file and the C code compute the same function."""
+
+    def __init__(self, n_in: int, hidden=(32, 32, 32), n_out: int = 2, activation: str = "tanh"):
+        super().__init__()
+        from crazy_safegil.train.bc import ACTIVATIONS as BC_ACTIVATIONS, BCPolicy
+
+        if activation not in BC_ACTIVATIONS:
+            raise TrainError(f"activation {activation!r} not supported; choose from {', '.join(BC_ACTIVATIONS)} "
+                             f"(the C exporter takes {', '.join(ACTIVATIONS)})")
+        self.activation = activation
+        self.bc = BCPolicy(n_in, n_out, tuple(int(h) for h in hidden), activation)
+        self.register_buffer("in_lo", torch.full((n_in,), -1e6))
+        self.register_buffer("in_hi", torch.full((n_in,), 1e6))
+
+    @property
+    def n_in(self) -> int:
+        return self.bc.n_in
+
+    @property
+    def net(self) -> nn.Sequential:
+        return self.bc.net
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.bc(torch.maximum(torch.minimum(x, self.in_hi), self.in_lo))
+
+
+# ---------------------------------------------------------------------- data
+@dataclass
+class Demonstrations:
+    raw: np.ndarray          # [N, 17] sources
+    action: np.ndarray       # [N, 2] deg
+    episode: np.ndarray      # [N] global episode id
+    episodes: list[dict]     # per global id: dataset, episode_index, scene, outcome, length
+    dropped: dict = field(default_factory=dict)
+
+
+def load_demonstrations(dirs, include_crashed: bool = False) -> Demonstrations:
+    """Frames of every usable episode of the datasets. Crashed episodes are left out unless
+    include_crashed (a crash ends a bad demonstration); frames with non-finite inputs or labels, or
+    flagged crashed / link lost, are dropped. TrainError when nothing usable remains."""
+    from crazy_safegil.dataset import store
+
+    if not dirs:
+        raise TrainError("no dataset given; pass one or more DATA_DIR recorded with `safegil fly --out`")
+    raws, acts, eps, info = [], [], [], []
+    dropped = {"crashed_episodes": 0, "empty_episodes": 0, "bad_frames": 0}
+    for d in dirs:
+        d = Path(d)
+        store.read_info(d)
+        episodes = store.read_episodes(d)
+        keep = []
+        for e in episodes:
+            if not e["length"]:
+                dropped["empty_episodes"] += 1
+            elif e.get("outcome") == "crashed" and not include_crashed:
+                dropped["crashed_episodes"] += 1
+            else:
+                keep.append(e)
+        if not keep:
+            continue
+        table = store.read_frames(d, keep)
+        state = store.column(table, "observation.state")
+        tof = store.column(table, "observation.tof")
+        act = store.column(table, "action").astype(np.float32)
+        ep = store.column(table, "episode_index")
+        bad = store.column(table, "flag.crashed").astype(bool) | store.column(table, "flag.link_lost").astype(bool)
+        raw = raw_from_dataset(state, tof)
+        ok = np.isfinite(raw).all(1) & np.isfinite(act).all(1) & ~bad
+        dropped["bad_frames"] += int((~ok).sum())
+        by_index = {e["episode_index"]: e for e in keep}
+        for k in np.unique(ep[ok]):
+            gid = len(info)
+            e = by_index[int(k)]
+            info.append({"dataset": str(d), "episode_index": int(k), "scene": e.get("scene"),
+                         "outcome": e.get("outcome"), "guided": bool(e.get("guided")), "frames": 0})
+            m = ok & (ep == k)
+            info[gid]["frames"] = int(m.sum())
+            raws.append(raw[m])
+            acts.append(act[m])
+            eps.append(np.full(int(m.sum()), gid))
+    if not raws:
+        raise TrainError(f"no usable frames in {', '.join(str(d) for d in dirs)} "
+                         f"({dropped['crashed_episodes']} crashed and {dropped['empty_episodes']} empty episodes "
+                         f"left out); record demonstrations first, or pass --include-crashed")
+    return Demonstrations(np.concatenate(raws), np.concatenate(acts), np.concatenate(eps), info, dropped)
+
+
+# ---------------------------------------------------------------------- training
+@dataclass
+class TrainConfig:
+    features: tuple = DEFAULT_FEATURES
+    hidden: tuple = (32, 32, 32)
+    activation: str = "tanh"
+    epochs: int = 30                 # passes over the training frames (converted to BC steps)
+    steps: int | None = None         # or the number of gradient steps directly
+    batch_size: int = 256
+    lr: float = 3e-3
+    weight_decay: float = 0.0
+    val_frac: float = 0.2
+    seed: int = 0
+    include_crashed: bool = False
+    input_margin: float = 0.25       # clamp range = training range widened by this fraction each side
+    threads: int = 1                 # torch threads: small MLPs train fastest on one (and share the machine)
+
+
+def split_episodes(n_episodes: int, val_frac: float, seed: int) -> tuple[list[int], list[int]]:
+    """The episode split train_bc makes for groups 0..n-1 with this seed (its own _split)."""
+    from crazy_safegil.train import bc
+
+    groups = np.arange(n_episodes)
+    tr, va = bc._split(groups, val_frac, np.random.default_rng(seed))
+    return sorted(int(i) for i in groups[tr]), sorted(int(i) for i in groups[va])
+
+
+class _Progress:
+    """A progress bar on stderr, advanced by a global optimizer step hook (train_bc has no callback)."""
+
+    def __init__(self, total: int, stream=sys.stderr, width: int = 28):
+        self.total, self.stream, self.width = total, stream, width
+        self.n, self.t0, self.handle, self._shown = 0, time.monotonic(), None, -1
+
+    def __enter__(self):
+        if self.stream is not None:
+            from torch.optim.optimizer import register_optimizer_step_post_hook
+
+            self.handle = register_optimizer_step_post_hook(self._hook)
+        return self
+
+    def _hook(self, *_):
+        self.n += 1
+        pct = int(100 * self.n / self.total)
+        if pct != self._shown:
+            self._shown = pct
+            done = int(self.width * self.n / self.total)
+            self.stream.write(f"\rtraining [{'#' * done}{'.' * (self.width - done)}] {pct:3d}% "
+                              f"step {self.n}/{self.total} {time.monotonic() - self.t0:.0f}s ")
+            self.stream.flush()
+
+    def __exit__(self, *exc):
+        if self.handle is not None:
+            self.handle.remove()
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def fit(demos: Demonstrations, cfg: TrainConfig, progress=sys.stderr) -> tuple[PolicyMLP, dict]:
+    """Behaviour cloning on the demonstrations with train_bc (issue 3's loop: normalisation from the
+    training split, validation split by episode, seeded, best validation checkpoint kept)."""
+    from crazy_safegil.train.bc import BCConfig, train_bc
+
+    if not cfg.hidden or any(int(h) < 1 for h in cfg.hidden):
+        raise TrainError(f"--hidden must list positive widths, got {cfg.hidden}")
+    if cfg.steps is None and cfg.epochs < 1:
+        raise TrainError(f"--epochs must be >= 1, got {cfg.epochs}")
+    idx = source_index(cfg.features)
+    x_all = demos.raw[:, idx].astype(np.float32)
+    y_all = demos.action.astype(np.float32)
+    train_ep, val_ep = split_episodes(len(demos.episodes), cfg.val_frac, cfg.seed)
+    tr = np.isin(demos.episode, train_ep)
+    if tr.sum() < 2:
+        raise TrainError(f"only {int(tr.sum())} training frames; record longer demonstrations")
+    steps = cfg.steps or max(1, cfg.epochs * math.ceil(int(tr.sum()) / cfg.batch_size))
+    bcc = BCConfig(hidden=tuple(int(h) for h in cfg.hidden), activation=cfg.activation, steps=int(steps),
+                   batch_size=cfg.batch_size, lr=cfg.lr, lr_final=cfg.lr * 0.03, weight_decay=cfg.weight_decay,
+                   val_fraction=cfg.val_frac, eval_every=max(1, int(steps) // 50), seed=cfg.seed,
+                   threads=cfg.threads)
+    with _Progress(int(steps), progress):
+        try:
+            bc_policy, rep = train_bc(x_all, y_all, bcc, groups=demos.episode)
+        except UserError as exc:
+            raise TrainError(str(exc)) from None
+    if not math.isfinite(rep.train_loss):
+        raise TrainError("training diverged (the loss is not finite); lower --lr")
+    model = PolicyMLP(len(idx), cfg.hidden, 2, cfg.activation)
+    model.bc.load_state_dict(bc_policy.state_dict())
+    xt = x_all[tr]
+    lo, hi = xt.min(0), xt.max(0)
+    span = np.maximum(hi - lo, 1e-3)
+    in_lo, in_hi = lo - cfg.input_margin * span, hi + cfg.input_margin * span
+    for j, f in enumerate(cfg.features):
+        if f.startswith("d"):
+            in_lo[j], in_hi[j] = max(0.0, in_lo[j]), min(TOF_MAX_M, in_hi[j])
+    with torch.no_grad():
+        model.in_lo.copy_(torch.from_numpy(in_lo.astype(np.float32)))
+        model.in_hi.copy_(torch.from_numpy(in_hi.astype(np.float32)))
+    model.eval()
+    with torch.no_grad():
+        def rmse(mask):
+            if not mask.any():
+                return None
+            p = model(torch.from_numpy(x_all[mask])).numpy()
+            return [float(v) for v in np.sqrt(((p - y_all[mask]) ** 2).mean(0))]
+        va = np.isin(demos.episode, val_ep)
+        final = {"train_rmse_deg": rmse(tr), "val_rmse_deg": rmse(va)}
+    hist = {"step": [h[0] for h in rep.history], "train_mse_norm": [h[1] for h in rep.history],
+            "val_mse_norm": [h[2] for h in rep.history], "best_step": rep.best_step, "steps": int(steps),
+            "train_episodes": train_ep, "val_episodes": val_ep, "train_frames": rep.n_train,
+            "val_frames": rep.n_val, "seconds": rep.wall_s, **final}
+    if rep.n_train != int(tr.sum()):
+        raise TrainError("internal: the episode split disagrees with train_bc's; please report this")
+    return model, hist
+
+
+# ---------------------------------------------------------------------- run directories
+MODEL_FILE, CONFIG_FILE, CURVES_FILE = "model.pt", "config.json", "curves.png"
+
+
+def plot_curves(hist: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    ax.plot(hist["step"], hist["train_mse_norm"], label="train")
+    if any(v is not None for v in hist["val_mse_norm"]):
+        ax.plot(hist["step"], hist["val_mse_norm"], label="validation (held-out episodes)")
+    ax.axvline(hist["best_step"], color="grey", lw=0.8, ls="--", label=f"kept (step {hist['best_step']})")
+    vals = [v for v in hist["train_mse_norm"] + hist["val_mse_norm"] if v is not None]
+    if vals and min(vals) > 0:
+        ax.set_yscale("log")
+    ax.set_xlabel("gradient step")
+    ax.set_ylabel("MSE of roll/pitch (normalised)")
+    ax.set_title("BC policy training")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress=sys.stderr) -> dict:
+    """Train and write RUN_DIR (model.pt state dict, config.json, curves.png) atomically."""
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+        raise TrainError(f"{out} exists and is not empty; choose another --out or pass --overwrite")
+    demos = load_demonstrations(dirs, cfg.include_crashed)
+    model, hist = fit(demos, cfg, progress)
+    config = {
+        "format": "crazy_safegil.policy/1",
+        "model": {"class": "PolicyMLP", "n_in": len(cfg.features), "hidden": list(cfg.hidden), "n_out": 2,
+                  "activation": cfg.activation},
+        "features": list(cfg.features),
+        "feature_doc": {f: {"unit": SOURCE_DOC[f][0], "doc": SOURCE_DOC[f][1]} for f in cfg.features},
+        "outputs": {"names": list(OUTPUTS), "unit": "deg",
+                    "doc": "cflib send_setpoint sense: positive pitch = forward, positive roll = towards -y"},
+        "train": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        "data": {"datasets": [str(d) for d in dirs], "episodes": demos.episodes, "dropped": demos.dropped,
+                 "frames": int(len(demos.raw))},
+        "history": hist,
+        "torch": torch.__version__,
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        torch.save(model.state_dict(), tmp / MODEL_FILE)
+        config["model_sha256"] = hashlib.sha256((tmp / MODEL_FILE).read_bytes()).hexdigest()
+        (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2, allow_nan=False) + "\n")
+        plot_curves(hist, tmp / CURVES_FILE)
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True) if old.is_dir() else old.unlink(missing_ok=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return config
+
+
+def load_run(run_dir) -> tuple[PolicyMLP, dict]:
+    """The model and config of a run directory (weights_only torch.load: no pickle)."""
+    run = Path(run_dir)
+    cpath, mpath = run / CONFIG_FILE, run / MODEL_FILE
+    if not cpath.is_file() or not mpath.is_file():
+        raise TrainError(f"{run} is not a training run (needs {CONFIG_FILE} and {MODEL_FILE}); "
+                         f"make one with `safegil train DATA_DIR --out {run}`")
+    try:
+        config = json.loads(cpath.read_text())
+        m = config["model"]
+        features = parse_features(config["features"])
+        model = PolicyMLP(int(m["n_in"]), tuple(int(h) for h in m["hidden"]), int(m["n_out"]), m["activation"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise TrainError(f"{cpath} is not a valid run config ({exc}); retrain with `safegil train`") from None
+    if len(features) != model.n_in:
+        raise TrainError(f"{cpath}: {len(features)} features but the model takes {model.n_in} inputs")
+    try:
+        state = torch.load(mpath, map_location="cpu", weights_only=True)
+        model.load_state_dict(state)
+    except Exception as exc:  # noqa: BLE001 - any failure here is a corrupt or mismatched file
+        raise TrainError(f"{mpath} does not load into the model of {cpath.name} ({str(exc).splitlines()[0]}); "
+                         f"retrain with `safegil train`") from None
+    model.eval()
+    config["features"] = list(features)
+    return model, config

@@ -1,0 +1,198 @@
+/**
+ * policy_app.c - SAFE-GIL onboard behaviour-cloning policy as a Crazyflie app.
+ *
+ * Every 10 ms (100 Hz) the app reads the state estimate (stateEstimate.*) and the 8-zone ToF row
+ * (log group tofrow, d0..d7 in mm, published by the multizone ToF driver built into the same
+ * firmware), runs the generated policy (policy_command: features, forward pass, angle cap, input
+ * and output checks) and sends an attitude setpoint with height hold (as a zdistance setpoint:
+ * roll, pitch absolute, yaw rate 0, z absolute) through commanderSetSetpoint.
+ *
+ * Param group safegil:
+ *   enable    uint8  0 = off (the radio flies), 1 = the policy flies (take off first!)
+ *   maxAngle  float  roll/pitch cap, deg (default 15; at most POLICY_ANGLE_LIMIT_DEG)
+ *   height    float  height setpoint, m (default 0.5, kept within [0.1, 1.5])
+ * Log group safegil: in0..inK (the policy input), out0, out1 (raw roll, pitch, deg, user sense),
+ *   roll, pitch (the setpoint sent, deg, pitch in the firmware's wire sense), valid (0: fallback),
+ *   fallbacks (count), us (time of one policy_command, microseconds).
+ *
+ * Fallback: when an input is not finite, the ToF row is not available, or the output is not
+ * finite, the app sends level hover (roll = pitch = 0) at the set height.
+ * Disabling hands control back to the radio at once (commanderRelaxPriority).
+ */
+#include <stdbool.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "app.h"
+#include "FreeRTOS.h"
+#include "task.h"
+#include "commander.h"
+#include "debug.h"
+#include "log.h"
+#include "param.h"
+#include "usec_time.h"
+
+#include "policy.h"
+
+#define DEBUG_MODULE "SAFEGIL"
+#define PERIOD_MS 10
+#define HEIGHT_MIN_M 0.1f
+#define HEIGHT_MAX_M 1.5f
+
+static uint8_t enable = 0;
+static float maxAngle = 15.0f;
+static float height = 0.5f;
+
+static policy_io_t io;
+static uint8_t valid = 0;
+static uint32_t fallbacks = 0;
+static uint16_t inferenceUs = 0;
+
+static const char *const stateNames[9] = {"x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw"};
+static const char *const tofNames[8] = {"d0", "d1", "d2", "d3", "d4", "d5", "d6", "d7"};
+
+static void levelHover(setpoint_t *sp, float z)
+{
+  memset(sp, 0, sizeof(*sp));
+  sp->mode.z = modeAbs;
+  sp->position.z = z;
+  sp->mode.yaw = modeVelocity;
+  sp->attitudeRate.yaw = 0.0f;
+  sp->mode.roll = modeAbs;
+  sp->mode.pitch = modeAbs;
+  sp->attitude.roll = 0.0f;
+  sp->attitude.pitch = 0.0f;
+}
+
+void appMain()
+{
+  static setpoint_t setpoint;
+  logVarId_t stateIds[9];
+  logVarId_t tofIds[8];
+  bool stateOk = true, tofOk = true, wasEnabled = false;
+  float stateLog[9];
+  uint16_t tofMm[8];
+  TickType_t lastWake;
+  int k;
+
+  vTaskDelay(M2T(1000));
+  for (k = 0; k < 9; ++k) {
+    stateIds[k] = logGetVarId("stateEstimate", stateNames[k]);
+    stateOk = stateOk && logVarIdIsValid(stateIds[k]);
+  }
+  for (k = 0; k < 8; ++k) {
+    tofIds[k] = logGetVarId("tofrow", tofNames[k]);
+    tofOk = tofOk && logVarIdIsValid(tofIds[k]);
+  }
+  DEBUG_PRINT("policy %d inputs, %d multiply-adds; state %s, tofrow %s\n", POLICY_INPUT_DIM, POLICY_MACS,
+              stateOk ? "ok" : "MISSING", tofOk ? "ok" : "MISSING (policy falls back to level hover)");
+
+  lastWake = xTaskGetTickCount();
+  while (1) {
+    vTaskDelayUntil(&lastWake, M2T(PERIOD_MS));
+    if (!enable) {
+      if (wasEnabled) {
+        commanderRelaxPriority();          /* the radio's setpoints rule again */
+        wasEnabled = false;
+      }
+      continue;
+    }
+    wasEnabled = true;
+    float z = height;
+    if (!(z >= HEIGHT_MIN_M)) {
+      z = HEIGHT_MIN_M;                    /* also catches NaN */
+    } else if (z > HEIGHT_MAX_M) {
+      z = HEIGHT_MAX_M;
+    }
+    levelHover(&setpoint, z);
+    if (stateOk && tofOk) {
+      for (k = 0; k < 9; ++k) {
+        stateLog[k] = logGetFloat(stateIds[k]);
+      }
+      for (k = 0; k < 8; ++k) {
+        tofMm[k] = (uint16_t)logGetUint(tofIds[k]);
+      }
+      uint64_t t0 = usecTimestamp();
+      valid = (uint8_t)policy_command(stateLog, tofMm, maxAngle, &io);
+      uint64_t dt = usecTimestamp() - t0;
+      inferenceUs = dt > 65535u ? 65535u : (uint16_t)dt;
+    } else {
+      valid = 0;
+    }
+    if (valid) {
+      setpoint.attitude.roll = io.roll_deg;
+      setpoint.attitude.pitch = io.wire_pitch_deg;   /* firmware sense: nose up positive */
+    } else {
+      fallbacks++;
+    }
+    commanderSetSetpoint(&setpoint, COMMANDER_PRIORITY_EXTRX);
+  }
+}
+
+PARAM_GROUP_START(safegil)
+PARAM_ADD(PARAM_UINT8, enable, &enable)
+PARAM_ADD(PARAM_FLOAT, maxAngle, &maxAngle)
+PARAM_ADD(PARAM_FLOAT, height, &height)
+PARAM_GROUP_STOP(safegil)
+
+LOG_GROUP_START(safegil)
+#define SAFEGIL_LOG_IN(k) LOG_ADD(LOG_FLOAT, in##k, &io.in[k])
+#if POLICY_INPUT_DIM > 0
+SAFEGIL_LOG_IN(0)
+#endif
+#if POLICY_INPUT_DIM > 1
+SAFEGIL_LOG_IN(1)
+#endif
+#if POLICY_INPUT_DIM > 2
+SAFEGIL_LOG_IN(2)
+#endif
+#if POLICY_INPUT_DIM > 3
+SAFEGIL_LOG_IN(3)
+#endif
+#if POLICY_INPUT_DIM > 4
+SAFEGIL_LOG_IN(4)
+#endif
+#if POLICY_INPUT_DIM > 5
+SAFEGIL_LOG_IN(5)
+#endif
+#if POLICY_INPUT_DIM > 6
+SAFEGIL_LOG_IN(6)
+#endif
+#if POLICY_INPUT_DIM > 7
+SAFEGIL_LOG_IN(7)
+#endif
+#if POLICY_INPUT_DIM > 8
+SAFEGIL_LOG_IN(8)
+#endif
+#if POLICY_INPUT_DIM > 9
+SAFEGIL_LOG_IN(9)
+#endif
+#if POLICY_INPUT_DIM > 10
+SAFEGIL_LOG_IN(10)
+#endif
+#if POLICY_INPUT_DIM > 11
+SAFEGIL_LOG_IN(11)
+#endif
+#if POLICY_INPUT_DIM > 12
+SAFEGIL_LOG_IN(12)
+#endif
+#if POLICY_INPUT_DIM > 13
+SAFEGIL_LOG_IN(13)
+#endif
+#if POLICY_INPUT_DIM > 14
+SAFEGIL_LOG_IN(14)
+#endif
+#if POLICY_INPUT_DIM > 15
+SAFEGIL_LOG_IN(15)
+#endif
+#if POLICY_INPUT_DIM > 16
+SAFEGIL_LOG_IN(16)
+#endif
+LOG_ADD(LOG_FLOAT, out0, &io.out[0])
+LOG_ADD(LOG_FLOAT, out1, &io.out[1])
+LOG_ADD(LOG_FLOAT, roll, &io.roll_deg)
+LOG_ADD(LOG_FLOAT, pitch, &io.wire_pitch_deg)
+LOG_ADD(LOG_UINT8, valid, &valid)
+LOG_ADD(LOG_UINT32, fallbacks, &fallbacks)
+LOG_ADD(LOG_UINT16, us, &inferenceUs)
+LOG_GROUP_STOP(safegil)

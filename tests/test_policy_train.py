@@ -1,0 +1,170 @@
+"""BC training of the onboard policy from recorded datasets: features, split, run directory, errors.
+
+`record_scripted` (also used by the export tests) records demonstrations the way the teleop app
+does, with the scripted pilot flying drones of the batched simulator: observation.state is the
+flow-deck estimate (deg, pitch in the user sense), observation.tof the ToF row in m (15 Hz, held),
+action the pilot's roll/pitch.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from crazy_safegil.dataset.store import DatasetWriter
+from crazy_safegil.sim.batch import BatchSim
+from crazy_safegil.sim.scene import load_scene
+from crazy_safegil.sim.sensors import SensorNoise
+from crazy_safegil.teleop.scripted import ScriptedPilot
+from crazy_safegil.train import policy as P
+
+DEG = math.pi / 180.0
+
+
+def record_scripted(root, scene_name="w11", episodes=4, seed=0, max_time_s=12.0):
+    """Fly `episodes` scripted demonstrations at once and write them as a dataset at root."""
+    scene = load_scene(scene_name)
+    sim = BatchSim(scene, episodes, noise=SensorNoise(), seed=seed)
+    lo, hi = np.array(scene.start_lo_m), np.array(scene.start_hi_m)
+    xy0 = np.array([lo + (hi - lo) * np.random.default_rng(seed * 1000 + e).random(2) for e in range(episodes)])
+    sim.reset(xy0, airborne=True)
+    pilots = [ScriptedPilot(scene, seed=seed * 1000 + e) for e in range(episodes)]
+    frames = [[] for _ in range(episodes)]
+    done = np.zeros(episodes, bool)
+    outcome = ["timeout"] * episodes
+    tof = sim.tof_row_mm()
+    next_tof = 1 / 15
+    for k in range(int(max_time_s / 0.01)):
+        if k * 0.01 + 1e-9 >= next_tof:
+            tof, next_tof = sim.tof_row_mm(), next_tof + 1 / 15
+        est, s = sim.estimate(), sim.state
+        cmd = np.array([p.command(s[i, 0], s[i, 1], s[i, 3], s[i, 4]) for i, p in enumerate(pilots)])
+        for i in np.nonzero(~done)[0]:
+            st = est[i].copy()
+            st[6:9] /= DEG
+            frames[i].append({"timestamp": k * 0.01, "observation.state": st, "observation.tof": tof[i] / 1000.0,
+                              "action": cmd[i], "command.applied": cmd[i], "command.z": scene.flight_height_m,
+                              "loop.dt": 0.01, "guidance.d": [0.0, 0.0], "guidance.dbar": 0.0,
+                              "flag.crashed": False, "flag.filter": False, "flag.link_lost": False})
+        sim.step(cmd[:, 0] * DEG, cmd[:, 1] * DEG, scene.flight_height_m)
+        for i in np.nonzero(~done & (sim.crashed | sim.reached_goal))[0]:
+            outcome[i] = "crashed" if sim.crashed[i] else "goal"
+            done[i] = True
+        if done.all():
+            break
+    w = DatasetWriter(root)
+    for e in range(episodes):
+        w.begin_episode(scene_name, "scripted", seed * 1000 + e, False, 0.0)
+        for f in frames[e]:
+            w.add_frame(**f)
+        w.end_episode(outcome[e])
+    w.close()
+    return outcome
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    root = tmp_path_factory.mktemp("demos") / "w11"
+    record_scripted(root, "w11", episodes=4, seed=1)
+    return root
+
+
+def test_features_parse_and_mirror_the_log_convention():
+    assert P.parse_features("y,vx,vy,tof") == P.DEFAULT_FEATURES
+    assert P.parse_features("state")[:3] == ("x", "y", "z")
+    with pytest.raises(P.TrainError, match="unknown feature 'speed'"):
+        P.parse_features("y,speed")
+    with pytest.raises(P.TrainError, match="twice"):
+        P.parse_features("y,y")
+    log = np.array([[1, 2, 0.5, 0.1, 0.2, 0.0, 3.0, -4.0, 5.0]], np.float32)   # log pitch -4 = nose down
+    raw = P.raw_from_log(log, np.array([[100, 4000, 5000, 0, 1, 2, 3, 65535]]))
+    assert raw[0, 7] == 4.0                                  # user pitch: +4 = forward
+    assert raw[0, 9:].tolist() == pytest.approx([0.1, 4.0, 4.0, 0.0, 0.001, 0.002, 0.003, 4.0])
+
+
+def test_split_is_by_episode_and_seeded():
+    tr, va = P.split_episodes(10, 0.2, seed=3)
+    assert len(va) == 2 and not set(tr) & set(va) and sorted(tr + va) == list(range(10))
+    assert P.split_episodes(10, 0.2, seed=3) == (tr, va)
+    assert P.split_episodes(1, 0.2, seed=0) == ([0], [])
+
+
+def test_train_run_writes_state_dict_config_and_curves(demos, tmp_path):
+    cfg = P.TrainConfig(epochs=3, hidden=(16, 16), seed=0)
+    run = tmp_path / "run"
+    config = P.train_run([demos], run, cfg, progress=None)
+    assert sorted(p.name for p in run.iterdir()) == ["config.json", "curves.png", "model.pt"]
+    c = json.loads((run / "config.json").read_text())
+    assert c["features"] == list(P.DEFAULT_FEATURES) and c["model"]["hidden"] == [16, 16]
+    h = c["history"]
+    assert h["steps"] == 3 * math.ceil(h["train_frames"] / 256) and len(h["step"]) >= 2
+    assert len(h["val_episodes"]) == 1 and len(h["train_episodes"]) == 3
+    assert set(h["val_episodes"]).isdisjoint(h["train_episodes"])
+    sd = torch.load(run / "model.pt", weights_only=True)      # plain tensors, no pickled objects
+    assert "bc.in_mean" in sd and "bc.net.0.weight" in sd and "in_lo" in sd
+    model, cfg2 = P.load_run(run)
+    x = torch.zeros(1, len(P.DEFAULT_FEATURES)) + 1.0
+    assert torch.isfinite(model(x)).all()
+    assert config["data"]["frames"] == sum(e["frames"] for e in c["data"]["episodes"])
+    # Same seed, same weights: training is reproducible.
+    P.train_run([demos], tmp_path / "run2", cfg, progress=None)
+    sd2 = torch.load(tmp_path / "run2" / "model.pt", weights_only=True)
+    assert all(torch.equal(sd[k], sd2[k]) for k in sd)
+    with pytest.raises(P.TrainError, match="not empty"):
+        P.train_run([demos], run, cfg, progress=None)
+
+
+def test_bc_learns_the_pilot(demos, tmp_path):
+    demo = P.load_demonstrations([demos])
+    model, hist = P.fit(demo, P.TrainConfig(epochs=25, seed=0), progress=None)
+    std = demo.action.std(0)
+    assert (np.array(hist["train_rmse_deg"]) < 0.6 * std).all()    # well below predicting the mean
+    assert hist["val_mse_norm"][-1] < 0.6 and hist["best_step"] >= 1
+
+
+def test_bad_datasets_give_one_clear_error(tmp_path):
+    from crazy_safegil.dataset.store import DatasetError
+
+    with pytest.raises(DatasetError, match="not a dataset"):
+        P.load_demonstrations([tmp_path / "nothing"])
+    empty = tmp_path / "empty"
+    DatasetWriter(empty).close()
+    with pytest.raises(P.TrainError, match="no usable frames"):
+        P.load_demonstrations([empty])
+    bad = tmp_path / "bad"
+    record_scripted(bad, "w11", episodes=1, seed=2, max_time_s=0.5)
+    (bad / "data/chunk-000/file-000.parquet").write_bytes(b"not parquet")
+    with pytest.raises(DatasetError, match="not a readable parquet"):
+        P.load_demonstrations([bad])
+    (bad / "meta/info.json").write_text("{")
+    with pytest.raises(DatasetError, match="not valid JSON"):
+        P.load_demonstrations([bad])
+    assert not (tmp_path / "run").exists()
+
+
+def test_load_run_rejects_corrupt_runs(demos, tmp_path):
+    run = tmp_path / "run"
+    P.train_run([demos], run, P.TrainConfig(epochs=1, hidden=(8,)), progress=None)
+    (run / "model.pt").write_bytes(b"garbage")
+    with pytest.raises(P.TrainError, match="does not load"):
+        P.load_run(run)
+    with pytest.raises(P.TrainError, match="not a training run"):
+        P.load_run(tmp_path / "missing")
+
+
+def test_train_cli_one_line_errors_and_success(demos, tmp_path, capsys):
+    from crazy_safegil.cli import main
+
+    run = tmp_path / "run"
+    assert main(["train", str(demos), "--out", str(run), "--epochs", "2", "--hidden", "8,8", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "held out" in out and (run / "curves.png").is_file()
+    assert main(["train", str(tmp_path / "none"), "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a dataset" in err[0] and "Traceback" not in err[0]
+    assert main(["train", str(demos), "--out", str(tmp_path / "r3"), "--features", "x,foo"]) == 2
+    assert "unknown feature 'foo'" in capsys.readouterr().err
+    assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()
