@@ -66,10 +66,14 @@ class SimulatedCrazyflie(FirmwareHooks):
         with self.lock:
             if self.link_down:
                 self.services.bad_packets["dropped: link down"] += 1
+                # The packet is lost, but the client's clock still runs: in lockstep its
+                # setpoints keep driving simulated time, or the outage would never end.
+                if self.lockstep and self._is_setpoint(raw):
+                    self._advance_locked(self.step_s)
                 return
             replies = self.services.handle(bytes(raw))
             self._send(replies)
-            if self.lockstep and crtp.decode(raw) is not None and self._is_setpoint(raw):
+            if self.lockstep and self._is_setpoint(raw):
                 self._advance_locked(self.step_s)
 
     def advance(self, seconds: float) -> None:
@@ -98,6 +102,8 @@ class SimulatedCrazyflie(FirmwareHooks):
 
     @staticmethod
     def _is_setpoint(raw: bytes) -> bool:
+        if not raw:
+            return False
         port, channel = raw[0] >> 4, raw[0] & 0x03
         return (port == crtp.Port.COMMANDER and channel == 0) or (port == crtp.Port.GENERIC_SETPOINT and channel == 0)
 

@@ -4,7 +4,8 @@ A 26-byte log block holds six floats, so the state and the depth row need
 separate blocks (shared/reference/crazyflie.md):
 
 - `state`: stateEstimate.x y z vx vy vz (float, m and m/s);
-- `attitude_tof`: stateEstimate.roll pitch yaw (as FP16, deg) and tofrow.d0..d7 (uint16, mm);
+- `attitude_tof`: stateEstimate.roll pitch yaw (as FP16, deg), pm.vbat (FP16, V), tofrow.d0..d7
+  and supervisor.info (uint16, mm and bits);
 - `truth` (simulator only, when its `sim` log group exists): the true x, y, vx, vy
   and the crash flag, for scripted pilots and flight summaries.
 
@@ -49,7 +50,9 @@ class Telemetry:
         self.counts: dict[str, int] = {}
         self._configs: list[LogConfig] = []
         self._add("state", [(v, "float") for v in STATE_VARS])
-        self._add("attitude_tof", [(v, "FP16") for v in ATTITUDE_VARS] + [(v, "uint16_t") for v in TOF_VARS])
+        # 26 bytes: roll, pitch, yaw and vbat as FP16, the 8 zones and supervisor.info as uint16.
+        self._add("attitude_tof", [(v, "FP16") for v in ATTITUDE_VARS + ["pm.vbat"]]
+                  + [(v, "uint16_t") for v in TOF_VARS + ["supervisor.info"]])
         if with_truth:
             self._add("truth", [(v, "float") for v in TRUTH_VARS[:-1]] + [("sim.crashed", "uint8_t")])
 

@@ -87,8 +87,10 @@ class DatasetWriter:
     overwritten by accident; `append=True` adds episodes to it (after recovering any journal).
     """
 
-    def __init__(self, root: str | Path, append: bool = False, task: str = "fly the course to the goal"):
+    def __init__(self, root: str | Path, append: bool = False, task: str = "fly the course to the goal",
+                 info_extra: dict | None = None):
         self.root = Path(root)
+        self.info_extra = dict(info_extra or {})
         if self.root.exists() and not self.root.is_dir():
             raise DatasetError(f"{self.root} is a file, not a dataset folder; choose another --out")
         if is_dataset(self.root):
@@ -150,24 +152,29 @@ class DatasetWriter:
         if meta is None:
             raise RuntimeError("no episode is being recorded")
         index = meta["episode_index"]
-        _commit_episode(self.root, self._episodes, meta, frames, outcome, status, self.task)
+        _commit_episode(self.root, self._episodes, meta, frames, outcome, status, self.task, self.info_extra)
         self._journal.close()
         (self.root / "journal" / f"episode-{index:06d}.jsonl").unlink(missing_ok=True)
         self._episode_meta, self._frames, self._journal = None, [], None
         return index
 
+    def discard_episode(self) -> None:
+        """Drop the open episode (e.g. one that recorded no frame) and its journal."""
+        if self._episode_meta is None:
+            return
+        self._journal.close()
+        (self.root / "journal" / f"episode-{self._episode_meta['episode_index']:06d}.jsonl").unlink(missing_ok=True)
+        self._episode_meta, self._frames, self._journal = None, [], None
+
     def close(self, outcome: str = "stopped") -> None:
-        """Finish cleanly: an episode still open is kept, marked as stopped."""
+        """Finish cleanly: an episode still open is kept (marked with `outcome`) if it has frames."""
         if self._episode_meta is not None:
             if self._frames:
                 self.end_episode(outcome)
             else:
-                self._journal.close()
-                (self.root / "journal" / f"episode-{self._episode_meta['episode_index']:06d}.jsonl").unlink(
-                    missing_ok=True)
-                self._episode_meta = None
+                self.discard_episode()
         if not is_dataset(self.root):
-            _write_meta(self.root, self._episodes, self.task)
+            _write_meta(self.root, self._episodes, self.task, self.info_extra)
 
 
 def _jsonable(v):
@@ -185,7 +192,7 @@ def _jsonable(v):
 
 
 def _commit_episode(root: Path, episodes: list[dict], meta: dict, frames: list[dict], outcome: str,
-                    status: str, task: str) -> None:
+                    status: str, task: str, info_extra: dict | None = None) -> None:
     index = meta["episode_index"]
     start = sum(e["length"] for e in episodes)
     full = []
@@ -202,7 +209,7 @@ def _commit_episode(root: Path, episodes: list[dict], meta: dict, frames: list[d
         "tasks": [task], "status": status, "outcome": outcome, "scene": meta["scene"], "pilot": meta["pilot"],
         "seed": meta["seed"], "guided": meta["guided"], "dmax": meta["dmax"],
     })
-    _write_meta(root, episodes, task)
+    _write_meta(root, episodes, task, info_extra)
 
 
 def _default(f: schema.Feature):
@@ -213,7 +220,10 @@ def _default(f: schema.Feature):
     return [math.nan] * f.shape[0] if f.shape != (1,) else math.nan
 
 
-def _write_meta(root: Path, episodes: list[dict], task: str) -> None:
+def _write_meta(root: Path, episodes: list[dict], task: str, info_extra: dict | None = None) -> None:
+    if info_extra is None and (root / "meta" / "info.json").is_file():
+        old = json.loads((root / "meta" / "info.json").read_text())
+        info_extra = {k: old[k] for k in ("guidance",) if k in old}
     table = pa.Table.from_pylist(episodes, schema=schema.EPISODE_SCHEMA)
     _atomic_write_table(root / EPISODES_PATH, table)
     _atomic_write_bytes(root / "meta" / "tasks.jsonl", (json.dumps({"task_index": 0, "task": task}) + "\n").encode())
@@ -223,7 +233,7 @@ def _write_meta(root: Path, episodes: list[dict], task: str) -> None:
         "total_episodes": len(episodes), "total_frames": sum(e["length"] for e in episodes),
         "total_tasks": 1, "chunks_size": 1000, "data_path": DATA_PATH, "video_path": None,
         "episodes_path": EPISODES_PATH, "features": schema.features_json(),
-        "writer": f"crazy_safegil {__version__}",
+        "writer": f"crazy_safegil {__version__}", **(info_extra or {}),
     })
 
 

@@ -1,0 +1,48 @@
+"""`safegil data info|check DIR`."""
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("data", help="summarise or validate a recorded dataset")
+    dsub = p.add_subparsers(dest="data_command", metavar="ACTION", required=True)
+    i = dsub.add_parser("info", help="episodes, frames, outcomes, guided vs unguided value")
+    i.add_argument("dir")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=run_info)
+    c = dsub.add_parser("check", help="validate layout, indices, finiteness and disturbance bounds")
+    c.add_argument("dir")
+    c.add_argument("--recover", action="store_true", help="first turn an interrupted episode's journal into an episode")
+    c.set_defaults(func=run_check)
+
+
+def run_info(args) -> int:
+    from crazy_safegil.dataset.check import summary
+
+    s = summary(args.dir)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"{args.dir}: {s['episodes']} episodes, {s['frames']} frames ({s['duration_s']:.1f} s at {s['fps']} Hz)")
+    print(f"  scenes {', '.join(s['scenes']) or '-'}; pilots {', '.join(s['pilots']) or '-'}; "
+          f"guided {s['guided_episodes']}; interrupted {s['interrupted_episodes']}")
+    print("  outcomes: " + (", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items())) or "-"))
+    fmt = lambda v: "-" if v is None else f"{v:.3f} m"  # noqa: E731
+    print(f"  mean V: guided {fmt(s['mean_value_guided_m'])}, unguided {fmt(s['mean_value_unguided_m'])}")
+    return 0
+
+
+def run_check(args) -> int:
+    from crazy_safegil.dataset import store
+    from crazy_safegil.dataset.check import validate
+
+    if args.recover:
+        for i in store.recover(args.dir):
+            print(f"recovered episode {i} (marked interrupted)")
+    problems = validate(args.dir)
+    for p in problems:
+        print(f"problem: {p}")
+    print(f"{args.dir}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
+    return 0 if not problems else 1

@@ -1,0 +1,143 @@
+"""`guidance build`: grid value function -> distilled network -> ONNX, with its agreement figures.
+
+A build directory holds:
+    values.npz      the grid solution (crazy_safegil.reach.io format)
+    value_net.onnx  ValueAndGradient of the distilled net: inputs [B, 5] -> value [B], grad [B, 5]
+    value_net.pt    its state dict (torch.save of tensors only)
+    guidance.json   config, normalisation box, dbar range, the scene and its hash, metrics, timings
+
+The directory is written under a temporary name and renamed into place, so it is
+complete or absent. A build whose problem hash (scene geometry + every setting)
+matches the existing directory is reused, not recomputed.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from crazy_safegil import __version__
+from crazy_safegil.guidance import distill, problem
+from crazy_safegil.guidance.network import ValueAndGradient, ValueNet
+from crazy_safegil.guidance.runtime import GRID_FILE, META_FILE, MODEL_FILE, GuidanceRuntime, load_meta
+from crazy_safegil.reach import io as reach_io
+from crazy_safegil.reach.query import ValueFunction
+from crazy_safegil.reach.solver import SolverSettings, solve
+from crazy_safegil.sim.scene import Scene
+
+WEIGHTS_FILE = "value_net.pt"
+# V is in metres here: converged when it moves less than 5 mm over the window. Compiled, since the
+# 4D solve is the slow part of a build (the kernels are cached on disk after the first scene).
+SOLVER = SolverSettings(tolerance=5e-3, max_horizon=30.0, compile=True)
+
+
+def solve_grid(scene: Scene, cfg: problem.GuidanceConfig, settings: SolverSettings = SOLVER,
+               device: str = "cpu", progress=None) -> ValueFunction:
+    system = cfg.system()
+    g = problem.grid(scene, cfg)
+    t0 = time.perf_counter()
+    sol = solve(system, g, problem.failure(scene, cfg), cfg.dbar_levels(), settings, device, progress)
+    meta = {"system": system.name, "parameters": system.params(), "scene": scene.name,
+            "scene_hash": scene.content_hash(), "horizon": sol.horizon, "converged": sol.all_converged,
+            "max_change": sol.max_change, "steps": sol.steps, "wall_time": time.perf_counter() - t0,
+            "scheme": {"upwind": settings.scheme, "integrator": settings.integrator, "compile": settings.compile},
+            "version": __version__}
+    return ValueFunction(sol.values, g, cfg.dbar_levels(), system, meta)
+
+
+def export_onnx(net: ValueNet, path: Path) -> None:
+    model = ValueAndGradient(net).eval()
+    example = torch.zeros(1, 5)
+    torch.onnx.export(model, (example,), str(path), input_names=["inputs"], output_names=["value", "grad"],
+                      dynamic_axes={"inputs": {0: "batch"}, "value": {0: "batch"}, "grad": {0: "batch"}},
+                      opset_version=17, dynamo=False)
+
+
+def mode_agreement(runtime_dir: Path, vf: ValueFunction, dbar_max: float, n: int = 2000, seed: int = 7) -> float:
+    """Share of states where the gradient and the 4-corner search modes pick the same d*."""
+    rng = np.random.default_rng(seed)
+    x, b = distill.sample_states(vf, n, dbar_max, rng, near_fraction=0.5)
+    b = np.maximum(b, 0.05 * dbar_max)     # at dbar = 0 both give 0: not informative
+    grad_rt = GuidanceRuntime(runtime_dir, mode="gradient")
+    search_rt = GuidanceRuntime(runtime_dir, mode="search")
+    same = 0
+    for xi, bi in zip(x, b):
+        a, s = grad_rt.query(xi, bi), search_rt.query(xi, bi)
+        same += (a.d_roll_deg, a.d_pitch_deg) == (s.d_roll_deg, s.d_pitch_deg)
+    return same / n
+
+
+def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.GuidanceConfig(),
+          dcfg: distill.DistillConfig = distill.DistillConfig(), settings: SolverSettings = SOLVER,
+          device: str = "cpu", progress=None, force: bool = False) -> dict:
+    out = Path(out)
+    key = problem.problem_hash(scene, cfg) + ":" + json.dumps(dcfg.to_dict(), sort_keys=True)
+    if out.exists() and not force:
+        try:
+            meta = load_meta(out)
+            if meta.get("build_key") == key:
+                return meta
+        except Exception:  # noqa: BLE001 - anything unreadable is rebuilt
+            pass
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        t0 = time.perf_counter()
+        vf = solve_grid(scene, cfg, settings, device, progress)
+        t_grid = time.perf_counter() - t0
+        reach_io.save(tmp / GRID_FILE, vf)
+        net, info = distill.train(vf.to("cpu"), cfg.dbar_max, dcfg, progress)
+        torch.save(net.state_dict(), tmp / WEIGHTS_FILE)
+        export_onnx(net, tmp / MODEL_FILE)
+        metrics = distill.agreement(vf.to("cpu"), net, cfg.dbar_max)
+        meta = {
+            "build_key": key, "scene": scene.to_dict(), "scene_hash": scene.content_hash(),
+            "config": cfg.to_dict(), "distill": dcfg.to_dict(), "dbar_max": cfg.dbar_max,
+            "dbar_levels": cfg.dbar_levels(), "lo": list(vf.grid.lo) + [0.0], "hi": list(vf.grid.hi) + [cfg.dbar_max],
+            "inputs": ["x_m", "y_m", "vx_m_s", "vy_m_s", "dbar"], "outputs": {"value": "m", "grad": "per input"},
+            "hidden": list(dcfg.hidden), "grid_shape": list(vf.grid.shape),
+            "grid": {"converged": vf.meta["converged"], "horizon_s": vf.meta["horizon"],
+                     "max_change": vf.meta["max_change"], "steps": vf.meta["steps"]},
+            "timings_s": {"grid_solve": t_grid, "distill": info["train_time_s"]},
+            "metrics": metrics, "version": __version__,
+        }
+        (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        meta["metrics"]["mode_agreement"] = mode_agreement(tmp, vf.to("cpu"), cfg.dbar_max)
+        (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+        return meta
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def check(directory: str | Path) -> dict:
+    """Re-run the agreement figures of a build from its files (grid file and ONNX model)."""
+    d = Path(directory)
+    meta = load_meta(d)
+    vf = reach_io.load(d / GRID_FILE)
+    net = ValueNet(meta["lo"], meta["hi"], tuple(meta["hidden"]))
+    net.load_state_dict(torch.load(d / WEIGHTS_FILE, weights_only=True))
+    metrics = distill.agreement(vf, net.eval(), meta["dbar_max"])
+    metrics["mode_agreement"] = mode_agreement(d, vf, meta["dbar_max"])
+    # And the ONNX graph is the torch model, to float precision.
+    rng = np.random.default_rng(3)
+    probe = np.concatenate([np.array(meta["lo"][:4]) + (np.array(meta["hi"][:4]) - np.array(meta["lo"][:4]))
+                            * rng.random((256, 4)), meta["dbar_max"] * rng.random((256, 1))], 1).astype(np.float32)
+    v_onnx, _ = GuidanceRuntime(d).evaluate(probe)
+    with torch.no_grad():
+        v_torch = net(torch.as_tensor(probe)).numpy()
+    metrics["onnx_vs_torch_max_abs_m"] = float(np.abs(v_onnx - v_torch).max())
+    return metrics
+
+
+def describe(cfg: problem.GuidanceConfig) -> str:
+    return ", ".join(f"{k}={v}" for k, v in asdict(cfg).items())

@@ -1,0 +1,87 @@
+"""`safegil guidance build|check|plot`."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("guidance", help="build, check and plot the Crazyflie guidance model",
+                       description="The value function of an obstacle course for the planar Crazyflie model, "
+                                   "solved on a grid, distilled into a tiny network and exported to ONNX.")
+    gsub = p.add_subparsers(dest="guidance_command", metavar="ACTION", required=True)
+    b = gsub.add_parser("build", help="solve, distil and export the guidance model of a scene")
+    b.add_argument("--scene", required=True, help="built-in scene (w11, w22, w23, w22c, empty) or a .json path")
+    b.add_argument("--out", required=True, help="output directory")
+    b.add_argument("--cell", type=float, default=None, metavar="M", help="grid position resolution (m)")
+    b.add_argument("--v-points", type=int, default=None, help="grid points per velocity axis")
+    b.add_argument("--levels", type=int, default=None, help="dbar levels solved on the grid")
+    b.add_argument("--samples", type=int, default=None, help="distillation samples")
+    b.add_argument("--epochs", type=int, default=None, help="distillation epochs")
+    b.add_argument("--device", default="cpu", help="grid solver device (cpu, cuda)")
+    b.add_argument("--no-compile", action="store_true", help="run the solver eagerly (no torch.compile)")
+    b.add_argument("--force", action="store_true", help="rebuild even if the directory matches")
+    b.set_defaults(func=run_build)
+    c = gsub.add_parser("check", help="re-run the agreement figures of a built model")
+    c.add_argument("dir")
+    c.set_defaults(func=run_check)
+    pl = gsub.add_parser("plot", help="draw V and d* slices over the scene")
+    pl.add_argument("dir")
+    pl.add_argument("--out", default=None, help="PNG path (default DIR/slices.png)")
+    pl.add_argument("--dbar", type=float, default=0.3)
+    pl.add_argument("--v", type=float, nargs=2, default=(0.5, 0.0), metavar=("VX", "VY"),
+                    help="velocity of the slice (m/s)")
+    pl.set_defaults(func=run_plot)
+
+
+def _progress(msg: str) -> None:
+    print(f"  {msg}", file=sys.stderr, flush=True)
+
+
+def run_build(args) -> int:
+    from dataclasses import replace
+
+    from crazy_safegil.guidance import build, distill, problem
+    from crazy_safegil.sim.scene import load_scene
+
+    scene = load_scene(args.scene)
+    cfg = problem.GuidanceConfig()
+    for field, value in (("cell_m", args.cell), ("v_points", args.v_points), ("levels", args.levels)):
+        if value is not None:
+            cfg = replace(cfg, **{field: value})
+    dcfg = distill.DistillConfig()
+    for field, value in (("samples", args.samples), ("epochs", args.epochs)):
+        if value is not None:
+            dcfg = replace(dcfg, **{field: value})
+    settings = replace(build.SOLVER, compile=not args.no_compile)
+    meta = build.build(scene, args.out, cfg, dcfg, settings, args.device,
+                       _progress, force=args.force)
+    _print_summary(args.out, meta)
+    return 0
+
+
+def _print_summary(directory, meta) -> None:
+    m, t = meta["metrics"], meta["timings_s"]
+    print(f"guidance for scene {meta['scene']['name']} in {directory}: grid {meta['grid_shape']} "
+          f"(converged {meta['grid']['converged']}, horizon {meta['grid']['horizon_s']:.2f} s), "
+          f"solve {t['grid_solve']:.1f} s, distil {t['distill']:.1f} s")
+    print(f"  value MAE {m['value_mae_m']:.4f} m (near boundary {m['value_mae_near_m']:.4f} m), "
+          f"sign agreement {m['sign_agreement']:.4f}, d* agreement where V < 0.5 m {m['dstar_agreement_near']:.4f}, "
+          f"gradient/search mode agreement {m.get('mode_agreement', float('nan')):.4f}")
+
+
+def run_check(args) -> int:
+    from crazy_safegil.guidance import build
+
+    metrics = build.check(args.dir)
+    print(json.dumps(metrics, indent=2))
+    return 0
+
+
+def run_plot(args) -> int:
+    from crazy_safegil.guidance import plot
+
+    out = plot.plot_slices(args.dir, args.out, dbar=args.dbar, v=tuple(args.v))
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,135 @@
+"""Distil a grid value function V(x, y, vx, vy; dbar) into the tiny ValueNet, and measure agreement.
+
+Training is Sobolev-style: the loss fits V and its velocity gradient
+(dV/dvx, dV/dvy), because the network is used for d*, which is the sign of that
+gradient projection; fitting V alone leaves the sign noisy where V is flat.
+Samples are drawn uniformly over the grid's box and dbar in [0, dbar_max], with
+half of them resampled near the safety boundary (|V| < 0.5 m), where the
+disturbance matters most.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from crazy_safegil.guidance.network import ValueAndGradient, ValueNet
+from crazy_safegil.reach.query import ValueFunction
+
+NEAR_BOUNDARY_M = 0.5
+AMBIGUOUS_GRAD = 1e-3      # |dV/dv| below this (m per m/s): d* is not determined by the grid
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    hidden: tuple[int, ...] = (64, 64, 64)
+    samples: int = 200_000
+    epochs: int = 40
+    batch: int = 2048
+    lr: float = 3e-3
+    grad_weight: float = 0.5
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+def sample_states(vf: ValueFunction, n: int, dbar_max: float, rng: np.random.Generator,
+                  near_fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """n states [n, 4] and levels [n]: uniform, with `near_fraction` of them near the boundary."""
+    lo, hi = np.array(vf.grid.lo), np.array(vf.grid.hi)
+
+    def uniform(m):
+        return lo + (hi - lo) * rng.random((m, 4)), dbar_max * rng.random(m)
+
+    x, b = uniform(n)
+    want = int(n * near_fraction)
+    if want:
+        pool_x, pool_b = uniform(want * 6)
+        v = vf.value(torch.as_tensor(pool_x, dtype=torch.float32), torch.as_tensor(pool_b, dtype=torch.float32))
+        near = np.nonzero(np.abs(v.numpy()) < NEAR_BOUNDARY_M)[0][:want]
+        x[: len(near)], b[: len(near)] = pool_x[near], pool_b[near]
+    return x.astype(np.float32), b.astype(np.float32)
+
+
+def grid_targets(vf: ValueFunction, x: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    xt, bt = torch.as_tensor(x), torch.as_tensor(b)
+    return vf.value(xt, bt).numpy(), vf.gradient(xt, bt).numpy()
+
+
+def train(vf: ValueFunction, dbar_max: float, cfg: DistillConfig = DistillConfig(),
+          progress=None) -> tuple[ValueNet, dict]:
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    x, b = sample_states(vf, cfg.samples, dbar_max, rng)
+    v, g = grid_targets(vf, x, b)
+    inputs = torch.as_tensor(np.concatenate([x, b[:, None]], 1))
+    target_v = torch.as_tensor(v)
+    target_g = torch.as_tensor(g[:, 2:4])
+    lo = list(vf.grid.lo) + [0.0]
+    hi = list(vf.grid.hi) + [dbar_max]
+    net = ValueNet(lo, hi, cfg.hidden, v_scale_m=float(np.abs(v).max()))
+    both = ValueAndGradient(net)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    steps = cfg.epochs * math.ceil(cfg.samples / cfg.batch)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
+    gscale = float(target_g.abs().mean()) + 1e-6
+    t0 = time.perf_counter()
+    history = []
+    for epoch in range(cfg.epochs):
+        perm = torch.randperm(cfg.samples)
+        total = 0.0
+        for i in range(0, cfg.samples, cfg.batch):
+            idx = perm[i:i + cfg.batch]
+            pv, pg = both(inputs[idx])
+            loss = torch.mean((pv - target_v[idx]) ** 2) + \
+                cfg.grad_weight * torch.mean(((pg[:, 2:4] - target_g[idx]) / gscale) ** 2) * 1e-2
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            total += float(loss.detach()) * len(idx)
+        history.append(total / cfg.samples)
+        if progress:
+            progress(f"distil epoch {epoch + 1}/{cfg.epochs} loss {history[-1]:.5f}")
+    return net.eval(), {"train_time_s": time.perf_counter() - t0, "loss_history": history}
+
+
+def d_star_signs(grad_v: np.ndarray) -> np.ndarray:
+    """Per axis (roll, pitch), the sign of d* for the planar model: d* = -dbar * scale * sign(p . G_d).
+
+    roll drives vy with -g, pitch drives vx with +g, so sign(d_roll) = +sign(dV/dvy),
+    sign(d_pitch) = -sign(dV/dvx)."""
+    return np.stack([np.sign(grad_v[:, 3]), -np.sign(grad_v[:, 2])], 1)
+
+
+def agreement(vf: ValueFunction, net: ValueNet, dbar_max: float, n: int = 50_000, seed: int = 1234) -> dict:
+    """Value error, sign agreement of V, and agreement of d* near the boundary, on fresh samples."""
+    rng = np.random.default_rng(seed)
+    x, b = sample_states(vf, n, dbar_max, rng, near_fraction=0.5)
+    v, g = grid_targets(vf, x, b)
+    with torch.no_grad():
+        pv, pg = ValueAndGradient(net)(torch.as_tensor(np.concatenate([x, b[:, None]], 1)))
+    pv, pg = pv.numpy(), pg.numpy()
+    err = pv - v
+    near = v < NEAR_BOUNDARY_M
+    s_grid, s_net = d_star_signs(g), d_star_signs(pg)
+    determined = np.abs(g[:, 2:4][:, ::-1]) > AMBIGUOUS_GRAD          # (roll<-vy, pitch<-vx)
+    match = (s_grid == s_net) | ~determined
+    return {
+        "samples": int(n),
+        "value_mae_m": float(np.abs(err).mean()),
+        "value_rmse_m": float(np.sqrt((err ** 2).mean())),
+        "value_mae_near_m": float(np.abs(err[near]).mean()),
+        "sign_agreement": float((np.sign(pv) == np.sign(v)).mean()),
+        "sign_agreement_near": float((np.sign(pv[near]) == np.sign(v[near])).mean()),
+        "dstar_agreement_near": float(match[near].all(1).mean()),
+        "dstar_agreement_near_per_axis": [float(m) for m in match[near].mean(0)],
+        "dstar_undetermined_near": float((~determined[near]).any(1).mean()),
+        "near_boundary_samples": int(near.sum()),
+    }

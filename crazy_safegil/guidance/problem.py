@@ -1,0 +1,75 @@
+"""The guidance problem of one obstacle course: the planar Crazyflie model, its failure set and grid.
+
+State (x, y, vx, vy) in m and m/s; inputs (roll, pitch) in rad with the paper's
+tan dynamics (reach.systems.CrazyflieGuidance). The pilot's commands are bounded
+by `u_max_deg` (the teleop app caps roll/pitch at this); the injected
+disturbance by dbar x `d_scale_deg` per angle, with dbar in [0, `dbar_max`]
+(the published flights: 25 deg scale, dbar in [0, 0.5] for the value net).
+
+Failure: a cylinder grown by the drone's radius plus a margin, leaving the
+arena shrunk by the same amount, or flying faster than `v_limit_m_s`. l(x) is a signed distance in metres, so V is
+"metres to failure under the worst disturbance".
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass
+
+from crazy_safegil.reach import sets
+from crazy_safegil.reach.grid import Grid
+from crazy_safegil.reach.systems import CrazyflieGuidance
+from crazy_safegil.sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    u_max_deg: float = 25.0          # the pilot's roll/pitch command bound (the teleop cap)
+    d_scale_deg: float = 25.0        # disturbance bound per angle = dbar * d_scale_deg
+    dbar_max: float = 0.5
+    levels: int = 6                  # dbar levels 0, 0.1, ..., 0.5 solved on the grid
+    drone_radius_m: float = 0.06
+    margin_m: float = 0.05
+    v_max_m_s: float = 1.5           # velocity extent of the grid
+    v_limit_m_s: float = 1.2         # faster than this counts as failure (see failure())
+    cell_m: float = 0.15             # position resolution of the grid
+    v_points: int = 13               # grid points per velocity axis
+    gravity_m_s2: float = 9.81
+
+    def system(self) -> CrazyflieGuidance:
+        return CrazyflieGuidance(g=self.gravity_m_s2, u_max=math.radians(self.u_max_deg),
+                                 d_scale=math.radians(self.d_scale_deg))
+
+    def dbar_levels(self) -> list[float]:
+        return [round(self.dbar_max * k / (self.levels - 1), 6) for k in range(self.levels)]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def failure(scene: Scene, cfg: GuidanceConfig) -> sets.Shape:
+    grow = cfg.drone_radius_m + cfg.margin_m
+    lo, hi = scene.arena_lo_m, scene.arena_hi_m
+    arena = sets.Box((lo[0] + grow, lo[1] + grow), (hi[0] - grow, hi[1] - grow), axes=(0, 1))
+    parts = [sets.Circle((c.x_m, c.y_m), c.radius_m + grow, axes=(0, 1)) for c in scene.cylinders]
+    # The planar model bounds no speed: under a disturbance the velocity can grow past the grid,
+    # whose edges then leak value and the solve never converges. Treating |v| > v_limit as failure
+    # closes the problem; the pilots fly at <= 0.8 m/s, well inside it.
+    vl = cfg.v_limit_m_s
+    speed = sets.Box((-vl, -vl), (vl, vl), axes=(2, 3))
+    return sets.Union(*parts, sets.Complement(arena), sets.Complement(speed))
+
+
+def grid(scene: Scene, cfg: GuidanceConfig) -> Grid:
+    lo, hi = scene.arena_lo_m, scene.arena_hi_m
+    nx = int(round((hi[0] - lo[0]) / cfg.cell_m)) + 1
+    ny = int(round((hi[1] - lo[1]) / cfg.cell_m)) + 1
+    v = cfg.v_max_m_s
+    return Grid.make((lo[0], lo[1], -v, -v), (hi[0], hi[1], v, v), (nx, ny, cfg.v_points, cfg.v_points))
+
+
+def problem_hash(scene: Scene, cfg: GuidanceConfig) -> str:
+    """Content key of a guidance build: the scene's geometry and every setting."""
+    blob = json.dumps({"scene": scene.content_hash(), "config": cfg.to_dict()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()

@@ -1,0 +1,158 @@
+"""The guidance runtime the teleop loop calls at 100 Hz: onnxruntime on the distilled value net.
+
+`GuidanceRuntime.query(state, dbar, command)` returns the roll and pitch
+disturbance in degrees (cflib `send_setpoint` sense), bounded by construction:
+each axis is exactly 0 or +-dbar x d_scale_deg, with dbar clamped to
+[0, dbar_max]. Two ways to pick the signs:
+
+- `gradient`: d* = -dbar x scale x sign(dV/dv . G_d), from the network's exact
+  input gradient (eq. 5 of the paper);
+- `search`: the published on-board scheme: step the state once (dt = 0.01 s)
+  under the pilot's command plus each of the 4 corner disturbances and apply
+  the one with the lowest V.
+
+Bad input never becomes a bad command: a non-finite state or dbar gives zero
+disturbance (counted in `invalid_inputs`, warned once); a state outside the
+model's domain is clamped to it (`GuidanceOutput.clamped`, counted).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from crazy_safegil.errors import UserError
+from crazy_safegil.sim.scene import Scene
+
+log = logging.getLogger(__name__)
+
+MODEL_FILE = "value_net.onnx"
+META_FILE = "guidance.json"
+GRID_FILE = "values.npz"
+SEARCH_DT_S = 0.01
+
+
+class GuidanceError(UserError):
+    """A guidance directory that cannot be used as asked."""
+
+
+@dataclass(frozen=True)
+class GuidanceOutput:
+    d_roll_deg: float
+    d_pitch_deg: float
+    value_m: float          # V(x; dbar) of the (clamped) state; NaN when the input was invalid
+    dbar: float             # the level actually used (clamped)
+    clamped: bool
+    valid: bool
+
+
+def load_meta(directory: str | Path) -> dict:
+    d = Path(directory)
+    path = d / META_FILE
+    if not path.is_file():
+        raise GuidanceError(f"{d} holds no guidance model ({META_FILE} missing); "
+                            f"build one with `safegil guidance build --scene NAME --out {d}`")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise GuidanceError(f"{path} is not valid JSON ({exc.msg}); rebuild the guidance model") from None
+    for key in ("scene", "scene_hash", "config", "lo", "hi", "dbar_max"):
+        if key not in meta:
+            raise GuidanceError(f"{path} lacks '{key}'; rebuild the guidance model")
+    return meta
+
+
+class GuidanceRuntime:
+    def __init__(self, directory: str | Path, scene: Scene | None = None, mode: str = "gradient", threads: int = 1):
+        import onnxruntime as ort
+
+        if mode not in ("gradient", "search"):
+            raise GuidanceError(f"unknown guidance mode {mode!r}; use gradient or search")
+        self.directory = Path(directory)
+        self.meta = load_meta(self.directory)
+        if scene is not None and scene.content_hash() != self.meta["scene_hash"]:
+            raise GuidanceError(
+                f"guidance in {self.directory} was built for scene '{self.meta['scene']['name']}' "
+                f"(hash {self.meta['scene_hash'][:12]}), not for '{scene.name}' ({scene.content_hash()[:12]}); "
+                f"rebuild it with `safegil guidance build --scene {scene.name} --out DIR`")
+        model = self.directory / MODEL_FILE
+        if not model.is_file():
+            raise GuidanceError(f"{model} is missing; rebuild the guidance model")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(model), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # noqa: BLE001 - onnxruntime raises its own types
+            raise GuidanceError(f"{model} is not a loadable ONNX model ({str(exc).splitlines()[0]})") from None
+        self.mode = mode
+        cfg = self.meta["config"]
+        self.d_scale_deg = float(cfg["d_scale_deg"])
+        self.dbar_max = float(self.meta["dbar_max"])
+        self.g = float(cfg["gravity_m_s2"])
+        self.lo = np.array(self.meta["lo"][:4], dtype=np.float32)
+        self.hi = np.array(self.meta["hi"][:4], dtype=np.float32)
+        self._one = np.zeros((1, 5), dtype=np.float32)
+        self._four = np.zeros((4, 5), dtype=np.float32)
+        self.invalid_inputs = 0
+        self.clamped_inputs = 0
+
+    # ------------------------------------------------------------------ batched core
+    def evaluate(self, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """inputs [B, 5] (x, y, vx, vy in m, m/s; dbar) -> (V [B] m, dV/dinputs [B, 5])."""
+        v, g = self.session.run(None, {"inputs": np.ascontiguousarray(inputs, dtype=np.float32)})
+        return v, g
+
+    def disturbance_batch(self, states: np.ndarray, dbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gradient-mode d* for many states: ([B, 2] (roll, pitch) deg, V [B]). Inputs must be finite."""
+        b = np.clip(dbar, 0.0, self.dbar_max).astype(np.float32)
+        x = np.clip(states, self.lo, self.hi)
+        v, g = self.evaluate(np.concatenate([x, b[:, None]], 1))
+        mag = b * self.d_scale_deg
+        # roll drives vy with -g and pitch drives vx with +g (cflib user sense):
+        # d* = -dbar * scale * sign(p . G_d) -> d_roll = +sign(dV/dvy), d_pitch = -sign(dV/dvx).
+        return np.stack([mag * np.sign(g[:, 3]), -mag * np.sign(g[:, 2])], 1), v
+
+    # ------------------------------------------------------------------ one query (the 100 Hz loop)
+    def query(self, state, dbar: float, command_deg=(0.0, 0.0)) -> GuidanceOutput:
+        """state: (x, y, vx, vy) in m, m/s; dbar: level; command_deg: the pilot's (roll, pitch)."""
+        x, y, vx, vy = (float(s) for s in state[:4])
+        if not all(math.isfinite(v) for v in (x, y, vx, vy, dbar, *command_deg)):
+            self.invalid_inputs += 1
+            if self.invalid_inputs == 1:
+                log.warning("guidance: non-finite state or dbar; injecting nothing (counted in invalid_inputs)")
+            return GuidanceOutput(0.0, 0.0, math.nan, 0.0, False, False)
+        raw = np.array([x, y, vx, vy], dtype=np.float32)
+        xs = np.clip(raw, self.lo, self.hi)
+        clamped = bool((xs != raw).any())
+        self.clamped_inputs += clamped
+        b = min(max(float(dbar), 0.0), self.dbar_max)
+        mag = b * self.d_scale_deg
+        one = self._one
+        one[0, :4] = xs
+        one[0, 4] = b
+        if self.mode == "gradient" or mag == 0.0:
+            v, g = self.evaluate(one)
+            d_roll, d_pitch = mag * _sign(g[0, 3]), -mag * _sign(g[0, 2])
+            return GuidanceOutput(d_roll, d_pitch, float(v[0]), b, clamped, True)
+        v0, _ = self.evaluate(one)
+        roll_u, pitch_u = (math.radians(c) for c in command_deg)
+        four = self._four
+        corners = ((mag, mag), (mag, -mag), (-mag, mag), (-mag, -mag))
+        for k, (dr, dp) in enumerate(corners):
+            ax = self.g * math.tan(pitch_u + math.radians(dp))
+            ay = -self.g * math.tan(roll_u + math.radians(dr))
+            four[k] = (xs[0] + xs[2] * SEARCH_DT_S, xs[1] + xs[3] * SEARCH_DT_S,
+                       xs[2] + ax * SEARCH_DT_S, xs[3] + ay * SEARCH_DT_S, b)
+        v4, _ = self.evaluate(four)
+        best = int(np.argmin(v4))
+        return GuidanceOutput(corners[best][0], corners[best][1], float(v0[0]), b, clamped, True)
+
+
+def _sign(v: float) -> float:
+    return 1.0 if v > 0 else -1.0 if v < 0 else 0.0

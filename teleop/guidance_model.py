@@ -1,0 +1,55 @@
+"""The guidance runtime seen as Algorithm 1's value model, in the teleop app's units (deg).
+
+Algorithm 1 (`crazy_safegil.collect.safegil`) asks a value model for
+`value(x, dbar)` and `optimal_disturbance(x, dbar)` on states x = (x, y, vx, vy)
+(m, m/s). Both come from one network evaluation per step: the adapter keeps the
+last result, since Algorithm 1 asks for the two one after the other on the same
+state. Non-finite input gives zero disturbance and NaN value (counted by the runtime).
+"""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from crazy_safegil.guidance.runtime import GuidanceRuntime
+
+
+class RuntimeValueModel:
+    def __init__(self, runtime: GuidanceRuntime):
+        self.runtime = runtime
+        self.levels = (0.0, runtime.dbar_max)
+        # Algorithm 1 clips |d| to dbar x d_scale: here in degrees, the units of the pilot's command.
+        self.system = SimpleNamespace(d_scale=(runtime.d_scale_deg, runtime.d_scale_deg))
+        self._key = None
+        self._result = None
+
+    def _evaluate(self, x, dbar):
+        x = np.asarray(x, dtype=np.float32).reshape(-1, 4)
+        b = np.broadcast_to(np.asarray(dbar, dtype=np.float32).reshape(-1), (x.shape[0],))
+        key = (x.tobytes(), b.tobytes())
+        if key != self._key:
+            ok = np.isfinite(x).all(1) & np.isfinite(b)
+            d = np.zeros((x.shape[0], 2), dtype=np.float32)
+            v = np.full(x.shape[0], np.nan, dtype=np.float32)
+            if ok.any():
+                d[ok], v[ok] = self.runtime.disturbance_batch(x[ok], b[ok])
+            self.runtime.invalid_inputs += int((~ok).sum())
+            self.runtime.clamped_inputs += int((ok & ((x < self.runtime.lo) | (x > self.runtime.hi)).any(1)).sum())
+            self._key, self._result = key, (d, v)
+        return self._result
+
+    def optimal_disturbance(self, x, dbar):
+        """[B, 2] (roll, pitch) in deg, cflib send_setpoint sense."""
+        return self._evaluate(x, dbar)[0]
+
+    def value(self, x, dbar):
+        """[B] V in m."""
+        return self._evaluate(x, dbar)[1]
+
+    def safe_control_deg(self, x, max_angle_deg: float) -> tuple[float, float]:
+        """argmax_u <grad V, f>: full lean away from failure (roll, pitch in deg), at dbar_max."""
+        inputs = np.array([[*np.asarray(x, dtype=np.float32)[:4], self.runtime.dbar_max]], dtype=np.float32)
+        _, g = self.runtime.evaluate(np.clip(inputs, np.append(self.runtime.lo, 0), np.append(self.runtime.hi, 1)))
+        # pitch drives vx with +g: lean with dV/dvx; roll drives vy with -g: lean against dV/dvy.
+        return -max_angle_deg * float(np.sign(g[0, 3])), max_angle_deg * float(np.sign(g[0, 2]))

@@ -1,0 +1,92 @@
+"""Gamepad sticks to flight commands, as the Crazyflie PC client maps them (pure functions).
+
+Mode 2 (cfclient's default): left stick = height (vertical) and yaw (horizontal),
+right stick = roll (horizontal) and pitch (vertical, inverted: pushing forward
+reads negative on SDL and means pitch forward). Axis values are pygame's -1..1.
+A mapping file (JSON) names the axes and buttons of other pads.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from crazy_safegil.errors import UserError
+
+BUTTON_ACTIONS = ("takeoff", "land", "estop", "guidance", "episode", "quit")
+
+
+@dataclass(frozen=True)
+class Mapping:
+    """Axis and button numbers of a pad (SDL numbering). Defaults: an Xbox-style pad on Linux."""
+    roll_axis: int = 3
+    pitch_axis: int = 4
+    yaw_axis: int = 0
+    height_axis: int = 1
+    invert_pitch: bool = True      # SDL: forward = negative
+    invert_height: bool = True     # SDL: up = negative
+    invert_roll: bool = False
+    invert_yaw: bool = False
+    buttons: dict = field(default_factory=lambda: {"takeoff": 0, "land": 1, "guidance": 2, "episode": 3,
+                                                   "estop": 5, "quit": 6})
+    dead_band: float = 0.1         # cfclient's roll/pitch dead band
+    expo: float = 0.3              # 0 = linear, 1 = cubic
+    max_angle_deg: float = 25.0    # full deflection of roll/pitch
+    max_yaw_rate_deg_s: float = 200.0
+    climb_rate_m_s: float = 0.5    # full height-stick deflection
+
+    @staticmethod
+    def load(path: str | Path) -> "Mapping":
+        p = Path(path)
+        try:
+            data = json.loads(p.read_text())
+        except FileNotFoundError:
+            raise UserError(f"mapping file {p} not found") from None
+        except json.JSONDecodeError as exc:
+            raise UserError(f"mapping file {p} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        known = {f.name for f in fields(Mapping)}
+        unknown = set(data) - known
+        if unknown:
+            raise UserError(f"mapping file {p}: unknown key {sorted(unknown)[0]!r}; known: {', '.join(sorted(known))}")
+        bad = set(data.get("buttons", {})) - set(BUTTON_ACTIONS)
+        if bad:
+            raise UserError(f"mapping file {p}: unknown button action {sorted(bad)[0]!r}; "
+                            f"use {', '.join(BUTTON_ACTIONS)}")
+        try:
+            return Mapping(**{**data, "buttons": {**Mapping().buttons, **data.get("buttons", {})}})
+        except TypeError as exc:
+            raise UserError(f"mapping file {p}: {exc}") from None
+
+
+def shape_axis(value: float, dead_band: float, expo: float) -> float:
+    """Dead band (re-scaled so the output still reaches +-1) then expo; NaN reads as centred."""
+    if not math.isfinite(value):
+        return 0.0
+    v = max(-1.0, min(1.0, value))
+    mag = abs(v)
+    if mag <= dead_band:
+        return 0.0
+    mag = (mag - dead_band) / (1.0 - dead_band)
+    mag = (1.0 - expo) * mag + expo * mag ** 3
+    return math.copysign(mag, v)
+
+
+@dataclass(frozen=True)
+class Sticks:
+    roll_deg: float = 0.0          # cflib send_setpoint sense: + rolls right (moves -y)
+    pitch_deg: float = 0.0         # + pitches forward (moves +x)
+    yaw_rate_deg_s: float = 0.0
+    climb_m_s: float = 0.0
+
+
+def sticks_from_axes(axes: dict[int, float], m: Mapping) -> Sticks:
+    def axis(i, invert, shaped=True):
+        v = axes.get(i, 0.0)
+        v = -v if invert else v
+        return shape_axis(v, m.dead_band, m.expo) if shaped else shape_axis(v, m.dead_band, 0.0)
+
+    return Sticks(roll_deg=m.max_angle_deg * axis(m.roll_axis, m.invert_roll),
+                  pitch_deg=m.max_angle_deg * axis(m.pitch_axis, m.invert_pitch),
+                  yaw_rate_deg_s=m.max_yaw_rate_deg_s * axis(m.yaw_axis, m.invert_yaw),
+                  climb_m_s=m.climb_rate_m_s * axis(m.height_axis, m.invert_height, shaped=False))
