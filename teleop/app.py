@@ -36,7 +36,10 @@ log = logging.getLogger(__name__)
 
 PERIOD_S = 0.01
 TAKEOFF_S = 1.5
-LAND_S = 1.2
+LAND_S = 1.2                 # the blind descent of Ctrl-C
+LAND_RATE_M_S = 0.4          # the height setpoint sinks at this rate while landing
+LANDED_Z_M = 0.06            # below this (estimated) height the motors are stopped
+LAND_TIMEOUT_S = 6.0
 Z_MIN_M, Z_MAX_M = 0.2, 1.5
 
 
@@ -189,9 +192,14 @@ class TeleopApp:
                 self._set_state(State.FLYING)
             return
         if self.state == State.LANDING:
-            z = self.z_target * max(0.0, 1.0 - self._t_state / LAND_S)
+            # Sink the setpoint, and stop the motors only once the drone is down: a stop in the
+            # air is a drop.
+            z = max(0.0, self.z_target - LAND_RATE_M_S * self._t_state)
             self._send(0.0, 0.0, 0.0, z)
-            if self._t_state >= LAND_S:
+            z_est = obs.get("stateEstimate.z", math.nan)
+            down = math.isfinite(z_est) and z_est < LANDED_Z_M and z == 0.0
+            if down or self._t_state >= LAND_TIMEOUT_S:
+                self.cf.commander.send_stop_setpoint()
                 self._set_state(State.IDLE)
             return
 

@@ -45,3 +45,17 @@ def udp_sim():
         yield server
     finally:
         server.stop()
+
+
+@pytest.fixture(scope="session")
+def coarse_guidance(tmp_path_factory):
+    """A coarse guidance model of w22 (seconds to build), shared by the guidance and teleop tests."""
+    from dataclasses import replace
+
+    from crazy_safegil.guidance import build, distill, problem
+    from crazy_safegil.sim.scene import load_scene
+
+    out = tmp_path_factory.mktemp("guidance") / "w22"
+    build.build(load_scene("w22"), out, problem.GuidanceConfig(cell_m=0.25, v_points=9, levels=3),
+                distill.DistillConfig(samples=20_000, epochs=10, batch=1024), replace(build.SOLVER, compile=False))
+    return out

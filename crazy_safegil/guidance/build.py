@@ -59,10 +59,11 @@ def export_onnx(net: ValueNet, path: Path) -> None:
                       opset_version=17, dynamo=False)
 
 
-def mode_agreement(runtime_dir: Path, vf: ValueFunction, dbar_max: float, n: int = 2000, seed: int = 7) -> float:
+def mode_agreement(runtime_dir: Path, vf: ValueFunction, dbar_max: float, n: int = 2000, seed: int = 7,
+                   v_limit: float | None = None) -> float:
     """Share of states where the gradient and the 4-corner search modes pick the same d*."""
     rng = np.random.default_rng(seed)
-    x, b = distill.sample_states(vf, n, dbar_max, rng, near_fraction=0.5)
+    x, b = distill.sample_states(vf, n, dbar_max, rng, near_fraction=0.5, v_limit=v_limit)
     b = np.maximum(b, 0.05 * dbar_max)     # at dbar = 0 both give 0: not informative
     grad_rt = GuidanceRuntime(runtime_dir, mode="gradient")
     search_rt = GuidanceRuntime(runtime_dir, mode="search")
@@ -92,10 +93,10 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
         vf = solve_grid(scene, cfg, settings, device, progress)
         t_grid = time.perf_counter() - t0
         reach_io.save(tmp / GRID_FILE, vf)
-        net, info = distill.train(vf.to("cpu"), cfg.dbar_max, dcfg, progress)
+        net, info = distill.train(vf.to("cpu"), cfg.dbar_max, dcfg, progress, v_limit=cfg.v_limit_m_s)
         torch.save(net.state_dict(), tmp / WEIGHTS_FILE)
         export_onnx(net, tmp / MODEL_FILE)
-        metrics = distill.agreement(vf.to("cpu"), net, cfg.dbar_max)
+        metrics = distill.agreement(vf.to("cpu"), net, cfg.dbar_max, v_limit=cfg.v_limit_m_s)
         meta = {
             "build_key": key, "scene": scene.to_dict(), "scene_hash": scene.content_hash(),
             "config": cfg.to_dict(), "distill": dcfg.to_dict(), "dbar_max": cfg.dbar_max,
@@ -108,7 +109,7 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
             "metrics": metrics, "version": __version__,
         }
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-        meta["metrics"]["mode_agreement"] = mode_agreement(tmp, vf.to("cpu"), cfg.dbar_max)
+        meta["metrics"]["mode_agreement"] = mode_agreement(tmp, vf.to("cpu"), cfg.dbar_max, v_limit=cfg.v_limit_m_s)
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
         if out.exists():
             shutil.rmtree(out)
@@ -126,8 +127,9 @@ def check(directory: str | Path) -> dict:
     vf = reach_io.load(d / GRID_FILE)
     net = ValueNet(meta["lo"], meta["hi"], tuple(meta["hidden"]))
     net.load_state_dict(torch.load(d / WEIGHTS_FILE, weights_only=True))
-    metrics = distill.agreement(vf, net.eval(), meta["dbar_max"])
-    metrics["mode_agreement"] = mode_agreement(d, vf, meta["dbar_max"])
+    v_limit = meta["config"]["v_limit_m_s"]
+    metrics = distill.agreement(vf, net.eval(), meta["dbar_max"], v_limit=v_limit)
+    metrics["mode_agreement"] = mode_agreement(d, vf, meta["dbar_max"], v_limit=v_limit)
     # And the ONNX graph is the torch model, to float precision.
     rng = np.random.default_rng(3)
     probe = np.concatenate([np.array(meta["lo"][:4]) + (np.array(meta["hi"][:4]) - np.array(meta["lo"][:4]))
@@ -141,3 +143,13 @@ def check(directory: str | Path) -> dict:
 
 def describe(cfg: problem.GuidanceConfig) -> str:
     return ", ".join(f"{k}={v}" for k, v in asdict(cfg).items())
+
+
+def cached(scene: Scene, cache_root: str | Path = "cache/guidance", cfg: problem.GuidanceConfig = problem.GuidanceConfig(),
+           dcfg: distill.DistillConfig = distill.DistillConfig(), settings: SolverSettings = SOLVER,
+           device: str = "cpu", progress=None) -> Path:
+    """The build of this scene and settings under `cache_root`, made if missing (content-keyed)."""
+    key = problem.problem_hash(scene, cfg)[:12]
+    out = Path(cache_root) / f"{scene.name}-{key}"
+    build(scene, out, cfg, dcfg, settings, device, progress)
+    return out

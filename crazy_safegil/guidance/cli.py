@@ -66,8 +66,12 @@ def _print_summary(directory, meta) -> None:
     print(f"guidance for scene {meta['scene']['name']} in {directory}: grid {meta['grid_shape']} "
           f"(converged {meta['grid']['converged']}, horizon {meta['grid']['horizon_s']:.2f} s), "
           f"solve {t['grid_solve']:.1f} s, distil {t['distill']:.1f} s")
-    print(f"  value MAE {m['value_mae_m']:.4f} m (near boundary {m['value_mae_near_m']:.4f} m), "
-          f"sign agreement {m['sign_agreement']:.4f}, d* agreement where V < 0.5 m {m['dstar_agreement_near']:.4f}, "
+    print(f"  value MAE {m['value_mae_m']:.4f} m (|V| < 0.5 m: {m['value_mae_near_m']:.4f} m), "
+          f"sign agreement {m['sign_agreement']:.4f} ({m['sign_agreement_where_abs_v_gt_5cm']:.4f} where |V| > 5 cm)")
+    print(f"  d* where |V| < 0.5 m: both axes {m['dstar_agreement_near']:.4f}, per axis "
+          f"{m['dstar_agreement_near_per_axis'][0]:.4f} / {m['dstar_agreement_near_per_axis'][1]:.4f}; "
+          f"where |dV/dv| > 5 cm per m/s {m['dstar_agreement_determined_per_axis'][0]:.4f} / "
+          f"{m['dstar_agreement_determined_per_axis'][1]:.4f}; effect ratio {m['dstar_effect_ratio_near']:.4f}; "
           f"gradient/search mode agreement {m.get('mode_agreement', float('nan')):.4f}")
 
 

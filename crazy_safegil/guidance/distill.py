@@ -20,7 +20,8 @@ from crazy_safegil.guidance.network import ValueAndGradient, ValueNet
 from crazy_safegil.reach.query import ValueFunction
 
 NEAR_BOUNDARY_M = 0.5
-AMBIGUOUS_GRAD = 1e-3      # |dV/dv| below this (m per m/s): d* is not determined by the grid
+AMBIGUOUS_GRAD = 1e-3      # |dV/dv| below this (m per m/s): d* is not determined by the grid at all
+DETERMINED_GRAD = 0.05     # |dV/dv| above this: the grid's d* is well determined (and matters)
 
 
 @dataclass(frozen=True)
@@ -40,9 +41,14 @@ class DistillConfig:
 
 
 def sample_states(vf: ValueFunction, n: int, dbar_max: float, rng: np.random.Generator,
-                  near_fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
-    """n states [n, 4] and levels [n]: uniform, with `near_fraction` of them near the boundary."""
+                  near_fraction: float = 0.5, v_limit: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """n states [n, 4] and levels [n]: uniform, with `near_fraction` of them near the boundary.
+
+    Velocities are drawn within +-v_limit (the problem's speed limit, beyond which every state is
+    failure by construction), positions over the whole grid."""
     lo, hi = np.array(vf.grid.lo), np.array(vf.grid.hi)
+    if v_limit is not None:
+        lo[2:], hi[2:] = np.maximum(lo[2:], -v_limit), np.minimum(hi[2:], v_limit)
 
     def uniform(m):
         return lo + (hi - lo) * rng.random((m, 4)), dbar_max * rng.random(m)
@@ -63,10 +69,20 @@ def grid_targets(vf: ValueFunction, x: np.ndarray, b: np.ndarray) -> tuple[np.nd
 
 
 def train(vf: ValueFunction, dbar_max: float, cfg: DistillConfig = DistillConfig(),
-          progress=None) -> tuple[ValueNet, dict]:
+          progress=None, v_limit: float | None = None) -> tuple[ValueNet, dict]:
+    # A 3 x 64 net on 2k-sample batches: one thread is faster than two fighting over the cores.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _train(vf, dbar_max, cfg, progress, v_limit)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(vf: ValueFunction, dbar_max: float, cfg: DistillConfig, progress, v_limit) -> tuple[ValueNet, dict]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    x, b = sample_states(vf, cfg.samples, dbar_max, rng)
+    x, b = sample_states(vf, cfg.samples, dbar_max, rng, v_limit=v_limit)
     v, g = grid_targets(vf, x, b)
     inputs = torch.as_tensor(np.concatenate([x, b[:, None]], 1))
     target_v = torch.as_tensor(v)
@@ -108,19 +124,26 @@ def d_star_signs(grad_v: np.ndarray) -> np.ndarray:
     return np.stack([np.sign(grad_v[:, 3]), -np.sign(grad_v[:, 2])], 1)
 
 
-def agreement(vf: ValueFunction, net: ValueNet, dbar_max: float, n: int = 50_000, seed: int = 1234) -> dict:
-    """Value error, sign agreement of V, and agreement of d* near the boundary, on fresh samples."""
+def agreement(vf: ValueFunction, net: ValueNet, dbar_max: float, n: int = 50_000, seed: int = 1234,
+              v_limit: float | None = None) -> dict:
+    """Value error, sign agreement of V, and agreement of d* near the boundary (|V| < 0.5 m),
+    on fresh samples (another seed than training's)."""
     rng = np.random.default_rng(seed)
-    x, b = sample_states(vf, n, dbar_max, rng, near_fraction=0.5)
+    x, b = sample_states(vf, n, dbar_max, rng, near_fraction=0.5, v_limit=v_limit)
     v, g = grid_targets(vf, x, b)
     with torch.no_grad():
         pv, pg = ValueAndGradient(net)(torch.as_tensor(np.concatenate([x, b[:, None]], 1)))
     pv, pg = pv.numpy(), pg.numpy()
     err = pv - v
-    near = v < NEAR_BOUNDARY_M
+    near = np.abs(v) < NEAR_BOUNDARY_M
     s_grid, s_net = d_star_signs(g), d_star_signs(pg)
-    determined = np.abs(g[:, 2:4][:, ::-1]) > AMBIGUOUS_GRAD          # (roll<-vy, pitch<-vx)
+    sens = np.abs(g[:, 2:4][:, ::-1])                                  # (roll<-vy, pitch<-vx)
+    determined = sens > AMBIGUOUS_GRAD
     match = (s_grid == s_net) | ~determined
+    strong = near[:, None] & (sens > DETERMINED_GRAD)
+    # First-order effect of d on dV/dt is |dV/dv_i| g tan(d_i): the share of the grid d*'s effect
+    # that the network's d* achieves (1 = as adversarial as the grid's).
+    effect = float((sens * (s_grid == s_net))[near].sum() / max(sens[near].sum(), 1e-12))
     return {
         "samples": int(n),
         "value_mae_m": float(np.abs(err).mean()),
@@ -131,5 +154,10 @@ def agreement(vf: ValueFunction, net: ValueNet, dbar_max: float, n: int = 50_000
         "dstar_agreement_near": float(match[near].all(1).mean()),
         "dstar_agreement_near_per_axis": [float(m) for m in match[near].mean(0)],
         "dstar_undetermined_near": float((~determined[near]).any(1).mean()),
+        "dstar_agreement_determined_per_axis": [float((s_grid == s_net)[strong[:, i], i].mean())
+                                                for i in range(2)],
+        "dstar_determined_share_near": [float(strong[near][:, i].mean()) for i in range(2)],
+        "dstar_effect_ratio_near": effect,
+        "sign_agreement_where_abs_v_gt_5cm": float((np.sign(pv) == np.sign(v))[np.abs(v) > 0.05].mean()),
         "near_boundary_samples": int(near.sum()),
     }

@@ -1,0 +1,88 @@
+"""The guidance model: build, runtime bounds and failure modes, and its effect on a flight."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from crazy_safegil.guidance import build
+from crazy_safegil.guidance.runtime import GuidanceError, GuidanceRuntime
+from crazy_safegil.sim.batch import BatchSim
+from crazy_safegil.sim.scene import load_scene
+from crazy_safegil.teleop.scripted import ScriptedPilot
+
+
+def test_build_writes_model_grid_and_meta(coarse_guidance):
+    for name in ("value_net.onnx", "values.npz", "guidance.json", "value_net.pt"):
+        assert (coarse_guidance / name).is_file()
+    rt = GuidanceRuntime(coarse_guidance, load_scene("w22"))
+    assert rt.meta["scene_hash"] == load_scene("w22").content_hash()
+    m = rt.meta["metrics"]
+    assert m["sign_agreement"] > 0.7 and m["mode_agreement"] > 0.9
+    again = build.check(coarse_guidance)
+    assert again["onnx_vs_torch_max_abs_m"] < 1e-4
+    assert abs(again["value_mae_m"] - m["value_mae_m"]) < 0.02
+
+
+def test_disturbance_is_bounded_and_zero_at_zero_dbar(coarse_guidance):
+    rt = GuidanceRuntime(coarse_guidance)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        state = rng.uniform([-2, -3, -3, -3], [7, 3, 3, 3])       # also far outside the model's box
+        dbar = rng.uniform(-0.2, 0.8)
+        out = rt.query(state, dbar, command_deg=rng.uniform(-20, 20, 2))
+        bound = min(max(dbar, 0.0), rt.dbar_max) * rt.d_scale_deg
+        assert abs(out.d_roll_deg) <= bound + 1e-9 and abs(out.d_pitch_deg) <= bound + 1e-9
+        assert math.isfinite(out.value_m)
+    zero = rt.query([1.0, 0.3, 0.5, 0.0], 0.0)
+    assert (zero.d_roll_deg, zero.d_pitch_deg) == (0.0, 0.0) and math.isfinite(zero.value_m)
+    assert rt.query([9.0, 0.0, 0.0, 0.0], 0.2).clamped and rt.clamped_inputs >= 1
+
+
+def test_nan_state_gives_zero_disturbance_and_is_counted(coarse_guidance):
+    rt = GuidanceRuntime(coarse_guidance, mode="search")
+    for bad in ([math.nan, 0, 0, 0], [0, math.inf, 0, 0]):
+        out = rt.query(bad, 0.3)
+        assert (out.d_roll_deg, out.d_pitch_deg) == (0.0, 0.0) and not out.valid
+    assert rt.query([0, 0, 0, 0], math.nan).d_roll_deg == 0.0
+    assert rt.invalid_inputs == 3
+
+
+def test_model_of_another_scene_refuses_to_load(coarse_guidance):
+    with pytest.raises(GuidanceError, match="built for scene 'w22'"):
+        GuidanceRuntime(coarse_guidance, load_scene("w11"))
+
+
+def test_gradient_and_search_modes_agree_on_most_states(coarse_guidance):
+    assert build.mode_agreement(coarse_guidance, __import__("crazy_safegil.reach.io", fromlist=["load"]).load(
+        coarse_guidance / "values.npz"), 0.5, n=400, v_limit=1.2) > 0.9
+
+
+def fly(scene, seed, runtime=None, dmax=0.3, steps=1200):
+    """Scripted pilot in the batched simulator; returns the closest approach (m)."""
+    sim = BatchSim(scene, 1)
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(scene.start_lo_m), np.array(scene.start_hi_m)
+    sim.reset(lo + (hi - lo) * rng.random(2), airborne=True)
+    pilot = ScriptedPilot(scene, seed=seed)
+    closest = math.inf
+    for _ in range(steps):
+        s = sim.state[0]
+        roll, pitch = pilot.command(s[0], s[1], s[3], s[4])
+        if runtime is not None:
+            d = runtime.query((s[0], s[1], s[3], s[4]), rng.uniform(0, dmax))
+            roll, pitch = roll + d.d_roll_deg, pitch + d.d_pitch_deg
+        sim.step(math.radians(roll), math.radians(pitch), scene.flight_height_m)
+        closest = min(closest, float(sim.clearance_m()[0]))
+        if sim.crashed[0] or sim.reached_goal[0]:
+            break
+    return closest
+
+
+def test_guidance_pushes_the_drone_towards_the_obstacles(coarse_guidance):
+    scene = load_scene("w22")
+    rt = GuidanceRuntime(coarse_guidance, scene)
+    plain = [fly(scene, s) for s in range(4)]
+    guided = [fly(scene, s, rt) for s in range(4)]
+    assert np.mean(guided) < np.mean(plain) - 0.03, (plain, guided)

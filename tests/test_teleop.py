@@ -1,0 +1,238 @@
+"""The teleop app over sim:// in lockstep: recording, guidance, and every way a flight can go wrong."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from crazy_safegil.dataset import store
+from crazy_safegil.dataset.check import validate
+from crazy_safegil.dataset.store import DatasetWriter
+from crazy_safegil.sim.scene import load_scene
+from crazy_safegil.teleop.app import FlyConfig, TeleopApp
+from crazy_safegil.teleop.flight import connect
+from crazy_safegil.teleop.pilots import GamepadPilot, ScriptedPilotDevice
+
+
+def lockstep(scene="w22", seed=0):
+    return f"sim://{scene}?seed={seed}&lockstep=1"
+
+
+def run_app(uri, pilot, out, model=None, **cfg):
+    scene = load_scene(uri.split("://")[1].split("?")[0])
+    writer = DatasetWriter(out) if out is not None else None
+    scf = connect(uri, cache_dir=None)
+    try:
+        app = TeleopApp(scf.cf, FlyConfig(scene=scene, **cfg), pilot, writer, model, lockstep=True)
+        episodes = app.run()
+    finally:
+        if writer:
+            writer.close()
+        scf.close_link()
+    return app, episodes
+
+
+def guidance_model(directory):
+    from crazy_safegil.guidance.runtime import GuidanceRuntime
+    from crazy_safegil.teleop.guidance_model import RuntimeValueModel
+
+    return RuntimeValueModel(GuidanceRuntime(directory, load_scene("w22")))
+
+
+def test_scripted_flights_make_a_valid_dataset(sim_link, tmp_path):
+    out = tmp_path / "ds"
+    app, episodes = run_app(lockstep(), ScriptedPilotDevice(load_scene("w22")), out, episodes=2)
+    assert [e.outcome for e in episodes] == ["goal", "goal"]
+    assert validate(out) == []
+    info = store.read_info(out)
+    assert info["total_episodes"] == 2 and info["fps"] == 100
+    t = store.read_frames(out)
+    assert store.column(t, "observation.state").shape[1] == 9 and store.column(t, "observation.tof").shape[1] == 8
+    assert np.isnan(store.column(t, "guidance.value")).all()              # no guidance: V unknown
+    assert (store.column(t, "guidance.d") == 0).all()
+    # The recorded pitch is the cflib user sense: flying to +x means leaning forward on average.
+    assert store.column(t, "observation.state")[:, 7].mean() > 0
+
+
+def test_guided_runs_sit_lower_in_value_and_dmax_zero_injects_nothing(sim_link, tmp_path, coarse_guidance):
+    model = guidance_model(coarse_guidance)
+    values = {}
+    for name, dmax in (("guided", 0.4), ("zero", 0.0)):
+        out = tmp_path / name
+        run_app(lockstep(seed=3), ScriptedPilotDevice(load_scene("w22"), seed=3), out, model, dmax=dmax, episodes=2,
+                filter_margin_m=-1.0)
+        sim_link.forget(lockstep(seed=3))
+        t = store.read_frames(out)
+        values[name] = store.column(t, "guidance.value")
+        d, dbar = store.column(t, "guidance.d"), store.column(t, "guidance.dbar")
+        assert np.isfinite(values[name]).all()
+        assert (np.abs(d) <= dbar[:, None] * 25.0 + 1e-4).all()
+        if dmax == 0.0:
+            assert (d == 0).all() and (dbar == 0).all()
+        else:
+            assert np.abs(d).max() > 1.0
+        assert validate(out) == []
+    assert values["guided"].mean() < values["zero"].mean() - 0.02
+
+
+class Timeline:
+    """A gamepad whose events are posted to pygame's real queue at given steps."""
+
+    autonomous = False
+    name = "gamepad"
+
+    def __init__(self, script, on_step=None):
+        import pygame
+
+        self.pg = pygame
+        self.pad = GamepadPilot()
+        self.script, self.k, self.on_step = script, 0, on_step
+
+    @property
+    def connected(self):
+        return self.pad.connected
+
+    def poll(self, events, obs):
+        frame = self.pad.poll(events, obs)
+        self.k += 1
+        for ev in self.script.get(self.k, []):
+            self.pg.event.post(ev)
+        if self.on_step:
+            self.on_step(self.k, frame)
+        return frame
+
+
+def pad_events():
+    import pygame
+
+    E = pygame.event.Event
+    return {
+        "add": E(pygame.JOYDEVICEADDED, device_index=0, instance_id=77),
+        "takeoff": E(pygame.JOYBUTTONDOWN, instance_id=77, button=0),
+        "episode": E(pygame.JOYBUTTONDOWN, instance_id=77, button=3),
+        "estop": E(pygame.JOYBUTTONDOWN, instance_id=77, button=5),
+        "forward": E(pygame.JOYAXISMOTION, instance_id=77, axis=4, value=-0.5),
+        "remove": E(pygame.JOYDEVICEREMOVED, instance_id=77),
+    }
+
+
+def test_emergency_stop_sends_a_stop_at_once(sim_link, tmp_path):
+    from crazy_safegil.teleop.pilots import init_pygame
+
+    init_pygame()
+    ev = pad_events()
+    uri = lockstep("empty")
+    drone = sim_link.get_drone(uri)
+    stops = []
+    original = drone.fw.apply_stop
+    drone.fw.apply_stop = lambda: (stops.append((drone.fw.tick, drone.fw.is_flying)), original())
+    seen = {}
+
+    def on_step(k, frame):
+        if "estop" in frame.actions:
+            seen["tick"] = drone.fw.tick
+
+    pilot = Timeline({1: [ev["add"]], 3: [ev["takeoff"]], 200: [ev["episode"], ev["forward"]], 300: [ev["estop"]]},
+                     on_step)
+    app, episodes = run_app(uri, pilot, tmp_path / "ds")
+    assert [e.outcome for e in episodes] == ["stopped"]
+    flying_stops = [t for t, flying in stops if flying]
+    assert flying_stops and flying_stops[0] == seen["tick"]        # the same 10 ms step
+    assert store.read_episodes(tmp_path / "ds")[0]["length"] > 50
+
+
+def test_gamepad_removal_turns_guidance_off_and_lands(sim_link, tmp_path, coarse_guidance):
+    from crazy_safegil.teleop.pilots import init_pygame
+
+    init_pygame()
+    ev = pad_events()
+    uri = lockstep("w22")
+    pilot = Timeline({1: [ev["add"]], 3: [ev["takeoff"]], 200: [ev["episode"]], 230: [ev["remove"]]})
+    model = guidance_model(coarse_guidance)
+    # A gentle disturbance: with centred sticks nobody counters it until the landing.
+    app, episodes = run_app(uri, pilot, tmp_path / "ds", model, episodes=1, dmax=0.05)
+    assert [e.outcome for e in episodes] == ["pilot_lost"]
+    assert not app.guidance_on and app.state == "idle"
+    drone = sim_link.get_drone(uri)
+    assert drone.fw.state[0, 2] < 0.1 and not drone.fw.crashed       # landed, not dropped
+
+
+def test_link_loss_is_detected_and_recorded(sim_link, tmp_path):
+    uri = lockstep("w22", seed=4)
+    drone = sim_link.get_drone(uri)
+    pilot = ScriptedPilotDevice(load_scene("w22"), seed=4)
+    poll = pilot.poll
+    state = {"k": 0}
+
+    def poll_and_cut(events, obs):
+        state["k"] += 1
+        if state["k"] == 400:
+            drone.drop_link(1.0)
+            state["t_cut"] = time.perf_counter()
+        return poll(events, obs)
+
+    pilot.poll = poll_and_cut
+    app, episodes = run_app(uri, pilot, tmp_path / "ds", episodes=1)
+    assert episodes[0].outcome == "link_lost"
+    eps = store.read_episodes(tmp_path / "ds")
+    assert eps[0]["outcome"] == "link_lost"
+
+
+def test_killed_process_keeps_finished_episodes(tmp_path):
+    out = tmp_path / "ds"
+    proc = subprocess.Popen([sys.executable, "-m", "crazy_safegil.cli", "fly", "--uri", "sim://w22?lockstep=1",
+                             "--pilot", "scripted", "--episodes", "5", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if (out / "meta" / "info.json").is_file() and store.read_info(out)["total_episodes"] >= 1:
+                break
+            time.sleep(0.05)
+        time.sleep(1.0)                         # well into the next episode
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    eps = store.read_episodes(out)
+    assert eps and all(e["status"] == "complete" and e["outcome"] == "goal" for e in eps)
+    n = len(eps)
+    assert len(store.read_frames(out)) == sum(e["length"] for e in eps)
+    assert store.recover(out) == [n]                         # the episode in flight comes back, marked
+    assert store.read_episodes(out)[n]["status"] == "interrupted"
+    assert validate(out) == []
+
+
+def cli(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "crazy_safegil.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env={**os.environ, "SDL_VIDEODRIVER": "dummy"})
+
+
+def one_line_error(proc, text):
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and text in lines[0], proc.stderr
+
+
+def test_bad_input_is_one_line_and_overwrites_nothing(tmp_path, coarse_guidance):
+    one_line_error(cli("fly", "--uri", "carrier-pigeon://1", "--pilot", "scripted", "--out", str(tmp_path / "a")),
+                   "unknown URI")
+    one_line_error(cli("fly", "--uri", "sim://w22?lockstep=1", "--pilot", "gamepad", "--out", str(tmp_path / "b")),
+                   "no gamepad found")
+    one_line_error(cli("fly", "--uri", "sim://w11?lockstep=1", "--pilot", "scripted", "--guidance",
+                       str(coarse_guidance), "--out", str(tmp_path / "c")), "built for scene 'w22'")
+    ok = cli("fly", "--uri", "sim://w22?lockstep=1", "--pilot", "scripted", "--out", str(tmp_path / "d"))
+    assert ok.returncode == 0, ok.stderr
+    before = (tmp_path / "d" / "meta" / "info.json").read_bytes()
+    one_line_error(cli("fly", "--uri", "sim://w22?lockstep=1", "--pilot", "scripted", "--out", str(tmp_path / "d")),
+                   "already holds a dataset")
+    assert (tmp_path / "d" / "meta" / "info.json").read_bytes() == before
+    for name in "abc":
+        assert not (tmp_path / name).exists()
