@@ -34,7 +34,8 @@ from crazy_safegil.sim.scene import Scene
 WEIGHTS_FILE = "value_net.pt"
 # V is in metres here: converged when it moves less than 5 mm over the window. Compiled, since the
 # 4D solve is the slow part of a build (the kernels are cached on disk after the first scene).
-SOLVER = SolverSettings(tolerance=5e-3, max_horizon=30.0, compile=True)
+# ENO2: on these courses it converges to that tolerance at 1/1.6 the cost of the WENO3 default.
+SOLVER = SolverSettings(scheme="eno2", tolerance=5e-3, max_horizon=30.0, compile=True)
 
 
 def solve_grid(scene: Scene, cfg: problem.GuidanceConfig, settings: SolverSettings = SOLVER,
@@ -78,7 +79,8 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
           dcfg: distill.DistillConfig = distill.DistillConfig(), settings: SolverSettings = SOLVER,
           device: str = "cpu", progress=None, force: bool = False) -> dict:
     out = Path(out)
-    key = problem.problem_hash(scene, cfg) + ":" + json.dumps(dcfg.to_dict(), sort_keys=True)
+    numerics = {k: v for k, v in asdict(settings).items() if k != "compile"}
+    key = problem.problem_hash(scene, cfg) + ":" + json.dumps([dcfg.to_dict(), numerics], sort_keys=True)
     if out.exists() and not force:
         try:
             meta = load_meta(out)

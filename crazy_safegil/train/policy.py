@@ -162,10 +162,12 @@ class Demonstrations:
     dropped: dict = field(default_factory=dict)
 
 
-def load_demonstrations(dirs, include_crashed: bool = False) -> Demonstrations:
+def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int | None = None) -> Demonstrations:
     """Frames of every usable episode of the datasets. Crashed episodes are left out unless
     include_crashed (a crash ends a bad demonstration); frames with non-finite inputs or labels, or
-    flagged crashed / link lost, are dropped. TrainError when nothing usable remains."""
+    flagged crashed / link lost, are dropped. With max_episodes, only the first that many recorded
+    episodes of each dataset are considered (studies of the number of demonstrations).
+    TrainError when nothing usable remains."""
     from crazy_safegil.dataset import store
 
     if not dirs:
@@ -176,6 +178,8 @@ def load_demonstrations(dirs, include_crashed: bool = False) -> Demonstrations:
         d = Path(d)
         store.read_info(d)
         episodes = store.read_episodes(d)
+        if max_episodes is not None:
+            episodes = episodes[:max_episodes]
         keep = []
         for e in episodes:
             if not e["length"]:
@@ -356,12 +360,13 @@ def plot_curves(hist: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress=sys.stderr) -> dict:
+def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress=sys.stderr,
+              max_episodes: int | None = None) -> dict:
     """Train and write RUN_DIR (model.pt state dict, config.json, curves.png) atomically."""
     out = Path(out_dir)
     if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
         raise TrainError(f"{out} exists and is not empty; choose another --out or pass --overwrite")
-    demos = load_demonstrations(dirs, cfg.include_crashed)
+    demos = load_demonstrations(dirs, cfg.include_crashed, max_episodes)
     model, hist = fit(demos, cfg, progress)
     config = {
         "format": "crazy_safegil.policy/1",

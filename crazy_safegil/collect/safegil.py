@@ -1,0 +1,153 @@
+"""Algorithm 1 of SAFE-GIL as one per-step function, for one state or a batch.
+
+Each step: sample dbar ~ U(0, dmax), get d*(x; dbar) from a value model (eq. 5),
+apply pi*(x) + d*, and store (x, pi*(x)) with dbar, d and V(x; dbar).
+
+The same `guided_action` serves a batched simulation study (x of shape [B, n])
+and a teleop loop that calls it once per 10 ms tick with x of shape [n] and a
+value model that is an onnxruntime network: the value model only needs the two
+methods of `ValueModel`, on numpy or torch arrays. The noise baselines are other
+`DisturbanceSource`s plugged into the same step (see noise.py), so there is one
+implementation of "execute expert + disturbance, label with the expert".
+
+Units: actions and disturbances are in the system's control units (rad/s for
+the Dubins car, rad of steering for the taxi); dbar and dmax are dimensionless
+fractions of the disturbance scale (the reach systems' `d_scale`), so for a
+control bound of 1 rad/s and d_scale 1, dmax = 0.6 means |d| <= 0.6 rad/s.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from crazy_safegil.errors import UserError
+
+
+@runtime_checkable
+class ValueModel(Protocol):
+    """What guidance needs from a value function V*(x; dbar): a grid
+    `crazy_safegil.reach.query.ValueFunction`, or a network wrapped to match.
+    x: [..., n] (state units), dbar: scalar or [...]; numpy or torch in, numpy
+    or torch out (the caller converts)."""
+
+    def value(self, x, dbar) -> Any: ...            # [...]
+    def optimal_disturbance(self, x, dbar) -> Any: ...  # [..., q], |d_j| <= dbar * d_scale_j
+
+
+def to_numpy(a) -> np.ndarray:
+    """float64 numpy view of a numpy array, torch tensor, list or scalar."""
+    if hasattr(a, "detach"):
+        a = a.detach().cpu().numpy()
+    return np.asarray(a, dtype=np.float64)
+
+
+def _like(a: np.ndarray, ref):
+    """Return `a` in the array kind of `ref` (torch in -> torch out)."""
+    if hasattr(ref, "detach"):
+        import torch
+        return torch.as_tensor(a, dtype=ref.dtype if ref.is_floating_point() else torch.float32, device=ref.device)
+    return a
+
+
+@dataclass
+class StepRecord:
+    """What Algorithm 1 stores next to (x, pi*(x)) at one step.
+    Shapes: dbar [B] (or scalar for one state), d [B, m] (or [m]), value [B] (or scalar;
+    NaN when no value model was available). d is in control units; dbar dimensionless."""
+    dbar: np.ndarray
+    d: np.ndarray
+    value: np.ndarray
+
+
+class DisturbanceSource(Protocol):
+    """A rule for the disturbance added to the executed action at one step.
+    `sample(x, action, rng)` gets states [B, n] and actions [B, m] as float64
+    numpy arrays and returns (d [B, m], dbar [B], value [B] or None)."""
+
+    name: str
+
+    def sample(self, x: np.ndarray, action: np.ndarray, rng: np.random.Generator
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]: ...
+
+
+def check_dmax(dmax: float) -> float:
+    """dmax is a fraction of the control bound; the studies use [0, 1]."""
+    try:
+        dmax = float(dmax)
+    except (TypeError, ValueError):
+        raise UserError(f"dmax must be a number in [0, 1] (a fraction of the control bound), got {dmax!r}") from None
+    if not (0.0 <= dmax <= 1.0):
+        raise UserError(f"dmax {dmax:g} is outside [0, 1]: it is a fraction of the control bound; "
+                        "give e.g. --dmax 0.6")
+    return dmax
+
+
+class SafeGILSource:
+    """The SAFE-GIL disturbance: dbar ~ U(0, dmax) per step and state, d = d*(x; dbar).
+
+    The value model's levels must cover [0, dmax]; a grid ValueFunction clamps a
+    dbar outside its levels, which would silently weaken the guidance, so this is
+    checked when the model exposes its levels."""
+
+    name = "safegil"
+
+    def __init__(self, model: ValueModel, dmax: float, d_scale=None):
+        """d_scale: per-input disturbance scale (control units per unit dbar); default the
+        model's `system.d_scale` if it has one, else 1. Only used to clip d to the stated bound."""
+        if not isinstance(model, ValueModel):
+            raise UserError("the value model needs value(x, dbar) and optimal_disturbance(x, dbar)")
+        self.model, self.dmax = model, check_dmax(dmax)
+        if d_scale is None:
+            d_scale = getattr(getattr(model, "system", None), "d_scale", None)
+        self.d_scale = None if d_scale is None else np.atleast_1d(np.asarray(d_scale, np.float64))
+        levels = getattr(model, "levels", None)
+        if levels is not None and len(levels) and self.dmax > float(max(levels)) + 1e-9:
+            raise UserError(f"dmax {self.dmax:g} exceeds the value model's largest dbar level "
+                            f"{float(max(levels)):g}; recompute the value function with levels up to dmax")
+
+    def sample(self, x, action, rng):
+        dbar = rng.uniform(0.0, self.dmax, size=x.shape[0])
+        d = to_numpy(self.model.optimal_disturbance(x.astype(np.float32), dbar.astype(np.float32)))
+        d = d.reshape(x.shape[0], -1)
+        # |d| <= dbar * d_scale holds for the bang-bang d*; clip anyway so a network
+        # model that overshoots can never inject more than the stated bound.
+        scale = np.ones(d.shape[1]) if self.d_scale is None else np.broadcast_to(self.d_scale, (d.shape[1],))
+        bound = dbar[:, None] * scale[None, :]
+        d = np.clip(d, -bound, bound)
+        v = to_numpy(self.model.value(x.astype(np.float32), dbar.astype(np.float32))).reshape(-1)
+        return d, dbar, v
+
+
+def guided_action(x, expert_action, source: DisturbanceSource, rng: np.random.Generator,
+                  value_model: ValueModel | None = None, value_dbar: float = 0.0):
+    """One step of Algorithm 1: (applied action, StepRecord).
+
+    x: [n] or [B, n]; expert_action: pi*(x), [m] or [B, m] (numpy or torch; the
+    applied action comes back in the kind of expert_action). The label to store is
+    expert_action itself; `applied = expert_action + d` is what the system executes.
+    If the source has no value of its own (noise baselines), V(x; value_dbar) is
+    recorded from `value_model` when one is given, else NaN.
+    """
+    xn, un = to_numpy(x), to_numpy(expert_action)
+    single = xn.ndim == 1
+    xb = xn.reshape(1, -1) if single else xn
+    ub = un.reshape(xb.shape[0], -1)
+    d, dbar, v = source.sample(xb, ub, rng)
+    if v is None:
+        if value_model is not None:
+            v = to_numpy(value_model.value(xb.astype(np.float32), np.full(xb.shape[0], value_dbar, np.float32)))
+        else:
+            v = np.full(xb.shape[0], np.nan)
+    applied = ub + d
+    if single:
+        rec = StepRecord(np.asarray(dbar[0]), d[0], np.asarray(v.reshape(-1)[0]))
+        return _like(applied[0], expert_action), rec
+    return _like(applied, expert_action), StepRecord(dbar, d, v.reshape(-1))
+
+
+def safegil_action(x, expert_action, model: ValueModel, dmax: float, rng: np.random.Generator):
+    """Algorithm 1's step with the SAFE-GIL source: pi*(x) + d*(x; dbar), dbar ~ U(0, dmax).
+    For a loop that calls it every tick, build the SafeGILSource once and call guided_action."""
+    return guided_action(x, expert_action, SafeGILSource(model, dmax), rng)

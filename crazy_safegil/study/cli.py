@@ -1,0 +1,112 @@
+"""`safegil study dubins|taxi`: the paper's navigation and taxiing studies."""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from crazy_safegil.errors import UserError
+
+
+def _ints(spec: str, what: str) -> list[int]:
+    try:
+        out = [int(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"{what} {spec!r}: give comma-separated integers, e.g. 5,10,20") from None
+    if not out:
+        raise UserError(f"{what} is empty; give comma-separated integers, e.g. 5,10,20")
+    return out
+
+
+def _floats(spec: str, what: str) -> list[float]:
+    try:
+        out = [float(s) for s in spec.split(",") if s.strip()]
+    except ValueError:
+        raise UserError(f"{what} {spec!r}: give comma-separated numbers, e.g. 0.2,0.4,0.6") from None
+    if not out:
+        raise UserError(f"{what} is empty; give comma-separated numbers, e.g. 0.2,0.4,0.6")
+    return out
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="SAFE-GIL vs baselines on the dubins or taxi task",
+                       description="Collect demonstrations with every method, train BC policies, evaluate them "
+                                   "from held-out initial states; writes results.json, a markdown table and plots "
+                                   "next to it. Defaults follow the paper (dubins: dmax 0.6, 10 seeds, 100 states; "
+                                   "taxi: dmax 0.5, 5 seeds, 16 states).")
+    p.add_argument("system", help="dubins or taxi")
+    p.add_argument("--methods", default="all", help="M[,M...] from bc, safegil, gaussian, uniform, dart, dagger, "
+                                                     "safegil+dagger, bc+filter, safegil+filter (default: all)")
+    p.add_argument("--demos", default=None, help="demonstration counts K[,K...] (dubins 5,10,20,40; taxi 2,5,10,20)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per (method, demos)")
+    p.add_argument("--eval-states", type=int, default=None, help="held-out evaluation initial states")
+    p.add_argument("--seed-base", type=int, default=0, help="all demo/eval/training seeds derive from this")
+    p.add_argument("--dmax", type=float, default=None, help="SAFE-GIL disturbance bound, a fraction of the control "
+                                                             "bound in [0, 1] (dubins 0.6, taxi 0.5)")
+    p.add_argument("--ablate-dmax", default=None, help="D[,D...]: also run SAFE-GIL at these bounds (Table I/II)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes")
+    p.add_argument("--out", default=None, help="results.json path (default out/study-SYSTEM/results.json)")
+    p.add_argument("--value", default=None, help="use this value-function .npz instead of the cached computation")
+    p.add_argument("--grid", default=None, help="value grid N,N,N (default dubins 51,51,36, taxi 81,5,61)")
+    p.add_argument("--horizon", type=float, default=None, help="value horizon, s (default dubins 10, taxi 8)")
+    p.add_argument("--bc-steps", type=int, default=1000, help="BC gradient steps per training")
+    p.add_argument("--rounds", type=int, default=3, help="DAgger / DART rounds")
+    p.add_argument("--cache-dir", default="cache/reach")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=run)
+
+
+def config_from_args(args):
+    from crazy_safegil.study.methods import METHODS, parse_methods
+    from crazy_safegil.study.runner import DEFAULTS, StudyConfig
+    if args.system not in DEFAULTS:
+        raise UserError(f"unknown system {args.system!r}; a study runs on: {', '.join(DEFAULTS)}")
+    d = DEFAULTS[args.system]
+    methods = list(METHODS) if args.methods == "all" else parse_methods(args.methods)
+    grid = None
+    if args.grid:
+        grid = _ints(args.grid, "--grid")
+        if len(grid) != 3:
+            raise UserError(f"--grid {args.grid!r}: give 3 sizes N,N,N")
+    cfg = StudyConfig(system=args.system, methods=methods,
+                      demos=_ints(args.demos, "--demos") if args.demos is not None else list(d["demos"]),
+                      seeds=args.seeds or d["seeds"], eval_states=args.eval_states or d["eval_states"],
+                      seed_base=args.seed_base, dmax=d["dmax"] if args.dmax is None else args.dmax,
+                      jobs=args.jobs, ablate=_floats(args.ablate_dmax, "--ablate-dmax") if args.ablate_dmax else [],
+                      bc_steps=args.bc_steps, rounds=args.rounds, grid=grid, horizon=args.horizon,
+                      value_file=args.value, cache_dir=args.cache_dir)
+    if args.seeds is not None and args.seeds < 1 or args.eval_states is not None and args.eval_states < 1:
+        raise UserError("--seeds and --eval-states must be >= 1")
+    if args.bc_steps < 1 or args.rounds < 1:
+        raise UserError("--bc-steps and --rounds must be >= 1")
+    cfg.check()
+    return cfg
+
+
+def illustrate(cfg, value_path: str):
+    """BC and SAFE-GIL demos and rollouts (seed 0, the demo count nearest 10) for the trajectory figures."""
+    from crazy_safegil.study.runner import _value, make_env_expert, run_task
+    k = min(cfg.demos, key=lambda v: (abs(v - 10), v))
+    runs = run_task(cfg, value_path, k, 0, cfg.dmax, ["bc", "safegil"], keep=True)
+    env, _ = make_env_expert(cfg.system)
+    return {r["method"]: r for r in runs}, _value(value_path), env
+
+
+def run(args) -> int:
+    from crazy_safegil.study import report
+    from crazy_safegil.study.runner import run_study
+    cfg = config_from_args(args)
+    out = Path(args.out or f"out/study-{cfg.system}/results.json")
+    result = run_study(cfg, quiet=args.quiet)
+    command = "safegil " + " ".join(shlex.quote(a) for a in (getattr(args, "argv", None) or sys.argv[1:]))
+    result["command"] = command
+    ill = vf = env = None
+    if not args.no_plots and {"bc", "safegil"} <= set(cfg.methods):
+        ill, vf, env = illustrate(cfg, result["config"]["value_path"])
+    files = report.write(result, out, command, ill, vf, env)
+    if not args.quiet:
+        print(open(files[1]).read())
+        print("wrote " + ", ".join(str(f) for f in files), file=sys.stderr)
+    return 0

@@ -1,0 +1,38 @@
+"""Batched evaluation of a policy from N initial states (no disturbance at test time).
+
+collision_rate   fraction that enter the failure set before reaching the goal
+                 (taxi: the excursion rate, |px| >= 10 m)
+goal_rate        fraction that reach the goal
+timeout_rate     fraction still running after max_steps
+oob_rate         fraction that leave the area (Dubins only; not a collision)
+cost             mean expert cost over the safe trajectories (those that did not
+                 collide or leave the area): Dubins the summed stage cost; taxi the
+                 mean squared distance to the centre line (m^2)
+filter_rate      fraction of steps on which a least-restrictive filter overrode the policy
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from crazy_safegil.collect.rollout import COLLISION, GOAL, OUT_OF_BOUNDS, RUNNING, Rollouts, rollout
+
+
+def metrics(env, r: Rollouts) -> dict:
+    out = r.outcome
+    safe = (out != COLLISION) & (out != OUT_OF_BOUNDS)
+    per = r.cost / np.maximum(r.steps, 1) if env.cost_is_mean else r.cost
+    steps = r.alive.sum()
+    return {
+        "collision_rate": float(np.mean(out == COLLISION)),
+        "goal_rate": float(np.mean(out == GOAL)),
+        "timeout_rate": float(np.mean(out == RUNNING)),
+        "oob_rate": float(np.mean(out == OUT_OF_BOUNDS)),
+        "cost": float(per[safe].mean()) if safe.any() else None,
+        "n_safe": int(safe.sum()),
+        "filter_rate": float((r.filtered & r.alive).sum() / steps) if steps else 0.0,
+    }
+
+
+def evaluate(env, policy, x_eval: np.ndarray, safety_filter=None, seed: int = 0) -> tuple[dict, Rollouts]:
+    r = rollout(env, x_eval, np.random.default_rng(seed), actor=policy, safety_filter=safety_filter)
+    return metrics(env, r), r

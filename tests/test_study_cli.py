@@ -1,0 +1,69 @@
+"""`safegil study` through crazy_safegil.cli.main: outputs, and one error line per bad input."""
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from crazy_safegil.cli import main
+from crazy_safegil.reach import io
+from crazy_safegil.reach.compute import compute
+from crazy_safegil.reach.solver import SolverSettings
+
+TINY = ["--demos", "2", "--seeds", "1", "--eval-states", "4", "--bc-steps", "20", "--horizon", "2"]
+
+
+def test_study_writes_results_table_and_plots(tmp_path):
+    torch.set_num_threads(1)
+    out = tmp_path / "s" / "results.json"
+    rc = main(["study", "dubins", "--methods", "bc,safegil,bc+filter", *TINY, "--grid", "21,21,16",
+               "--ablate-dmax", "0.3,0.6", "--cache-dir", str(tmp_path / "cache"), "--out", str(out), "--quiet"])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert {"runs", "summary", "config", "ablation"} <= set(res)
+    for r in res["runs"]:
+        assert {"method", "demos", "seed", "collision_rate", "goal_rate", "cost"} <= set(r)
+    assert {r["method"] for r in res["summary"]} == {"bc", "safegil", "bc+filter"}
+    assert {r["dmax"] for r in res["ablation"]} == {0.3, 0.6}
+    assert res["config"]["seed_base"] == 0 and res["config"]["machine"]["cores"] >= 1
+    for f in ("results.md", "fig_safety.png", "fig_filter.png", "fig_demos.png", "fig_rollouts.png", "fig_values.png"):
+        assert (out.parent / f).is_file(), f
+    assert "| bc | 2 |" in (out.parent / "results.md").read_text()
+    assert list((tmp_path / "cache").glob("dubins-paper-*.npz"))
+
+
+def _one_error_line(capsys, argv, needle):
+    rc = main(argv)
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("safegil study: error:") and needle in err, err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["study", "dubins", "--methods", "bc,nope"], "unknown method 'nope'"),
+    (["study", "boat"], "unknown system 'boat'"),
+    (["study", "dubins", "--demos", ","], "--demos is empty"),
+    (["study", "dubins", "--demos", ""], "--demos is empty"),
+    (["study", "dubins", "--dmax", "1.5"], "outside [0, 1]"),
+    (["study", "taxi", "--dmax", "-0.1"], "outside [0, 1]"),
+    (["study", "dubins", "--ablate-dmax", "0.2,2"], "outside [0, 1]"),
+    (["study", "dubins", "--seeds", "0"], ">= 1"),
+])
+def test_bad_input_is_one_line(capsys, argv, needle):
+    _one_error_line(capsys, argv, needle)
+
+
+def test_value_file_for_another_system(tmp_path, capsys):
+    p = io.save(tmp_path / "taxi.npz", compute("taxi", "runway", grid=(11, 5, 9), dbar=[0.0, 0.6],
+                                                settings=SolverSettings(horizon=0.5)))
+    _one_error_line(capsys, ["study", "dubins", "--value", str(p), *TINY], "is for system 'taxi', not 'dubins'")
+    _one_error_line(capsys, ["study", "taxi", "--value", str(tmp_path / "missing.npz"), *TINY], "no such file")
+
+
+def test_subprocess_error_is_one_line():
+    r = subprocess.run([sys.executable, "-m", "crazy_safegil.cli", "study", "dubins", "--methods", "magic"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "unknown method 'magic'" in r.stderr
