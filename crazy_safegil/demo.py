@@ -50,6 +50,7 @@ class DemoConfig:
     guidance_v_points: int = 11
     guidance_samples: int = 100_000
     guidance_epochs: int = 25
+    guidance_compile: bool = True              # torch.compile pays off from medium grids on
     max_time_s: float = 20.0
 
     @staticmethod
@@ -62,7 +63,7 @@ class DemoConfig:
     def tiny() -> "DemoConfig":
         """For the end-to-end test: minutes become seconds."""
         return DemoConfig(demos=(1, 2), seeds=1, trials=4, epochs=5, guidance_cell_m=0.3, guidance_v_points=7,
-                          guidance_samples=10_000, guidance_epochs=4, max_time_s=12.0)
+                          guidance_samples=10_000, guidance_epochs=4, guidance_compile=False, max_time_s=12.0)
 
 
 def _key(*parts) -> str:
@@ -105,7 +106,7 @@ def guidance_for(scene_name: str, cfg: DemoConfig, cache: Path, progress: Progre
     out = cache / "guidance" / f"{scene_name}-{_key(problem.problem_hash(scene, gcfg), dcfg.to_dict())}"
     if not (out / "guidance.json").is_file():
         progress.note(f"building guidance for {scene_name} (grid {problem.grid(scene, gcfg).shape})")
-    build.build(scene, out, gcfg, dcfg)
+    build.build(scene, out, gcfg, dcfg, replace(build.SOLVER, compile=cfg.guidance_compile))
     return out
 
 
@@ -143,7 +144,7 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
     writer = DatasetWriter(tmp, info_extra={"guidance": {"d_scale_deg": runtime.d_scale_deg,
                                                          "model": str(guidance_dir), "mode": "gradient"}})
     view = FlightView(scene, tmp / "rerun" / "collection.rrd")
-    scf = connect(uri, cache_dir=None)
+    scf = connect(uri, cache_dir=cache / "toc")
     try:
         # Unguided flights still carry the model with dmax = 0: V is recorded, nothing is injected.
         fly = FlyConfig(scene=scene, dmax=cfg.dmax if guided else 0.0, episodes=k, seed=cfg.pilot_seed_base)

@@ -8,29 +8,14 @@ from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
+from crazy_safegil.teleop.flight import connect
+
 CONNECT_TIMEOUT_S = 15.0
 
 
 def open_link(uri: str, cache_dir: str | None = None, timeout_s: float = CONNECT_TIMEOUT_S) -> SyncCrazyflie:
-    """SyncCrazyflie.open_link() under a timeout (it waits forever on a silent link)."""
-    scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=cache_dir))
-    err: list[BaseException] = []
-
-    def target():
-        try:
-            scf.open_link()
-        except BaseException as exc:  # noqa: BLE001 - reported to the test below
-            err.append(exc)
-
-    t = threading.Thread(target=target, daemon=True)
-    t.start()
-    t.join(timeout_s)
-    if t.is_alive():
-        scf.cf.close_link()
-        raise TimeoutError(f"connect to {uri} took over {timeout_s} s")
-    if err:
-        raise err[0]
-    return scf
+    """The app's own connect (SyncCrazyflie.open_link under a timeout)."""
+    return connect(uri, timeout_s, cache_dir)
 
 
 def wait_params(scf: SyncCrazyflie, timeout_s: float = CONNECT_TIMEOUT_S) -> None:

@@ -47,12 +47,21 @@ def test_help_lists_every_command(capsys):
         assert name in out
 
 
-def test_demo_flies_the_course_and_writes_a_recording(tmp_path):
-    proc = run_cli("demo", "--out", str(tmp_path), "--seed", "1")
-    assert proc.returncode == 0, proc.stderr
-    assert "reached the goal" in proc.stdout and "closest approach" in proc.stdout
-    rrd = list(tmp_path.glob("*.rrd"))
-    assert len(rrd) == 1 and rrd[0].stat().st_size > 10_000
+def test_demo_runs_end_to_end_at_a_tiny_size(tmp_path):
+    out, cache = tmp_path / "report", tmp_path / "cache"
+    proc = subprocess.run([sys.executable, "-m", "crazy_safegil.cli", "demo", "--tiny", "--out", str(out),
+                           "--cache", str(cache)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "| BC |" in proc.stdout and "| SAFE-GIL |" in proc.stdout and "| BC + filter |" in proc.stdout
+    for name in ("report.md", "trajectories.png", "value_distribution.png", "collisions_vs_demos.png",
+                 "results.json"):
+        assert (out / name).is_file(), name
+    assert list(cache.glob("collect/*/rerun/collection.rrd"))
+    assert list(cache.glob("export/*/policy.c"))
+    # Every stage is cached: a rerun recomputes nothing.
+    again = subprocess.run([sys.executable, "-m", "crazy_safegil.cli", "demo", "--tiny", "--out", str(out),
+                            "--cache", str(cache)], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "collected" not in again.stderr and "building guidance" not in again.stderr
 
 
 def test_wheel_carries_the_mapped_packages_and_scene_files(tmp_path):
