@@ -22,7 +22,8 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     (["sim", "--scene", "atlantis", "--duration", "0.1"], "unknown scene 'atlantis'"),
     (["sim", "--scene", "/nonexistent/scene.json", "--duration", "0.1"], "not found"),
     (["sim", "--udp", "70000", "--duration", "0.1"], "not a port number"),
-    (["demo", "--scene", "atlantis"], "unknown scene 'atlantis'"),
+    (["fly", "--uri", "sim://atlantis", "--pilot", "scripted", "--out", "/tmp/never-written"], "unknown scene 'atlantis'"),
+    (["demo", "--full", "--tiny"], "exclude each other"),
 ])
 def test_bad_input_is_one_clear_line(args, message):
     proc = run_cli(*args)

@@ -169,3 +169,14 @@ def test_bad_inputs_raise_user_errors(tmp_path):
     with pytest.raises(UserError):
         neural.load(tmp_path / "x.pt")
     assert math.isfinite(float(_drift_model(1).value(torch.zeros(1, 1), 0.5)[0]))
+
+
+def test_same_seed_same_model():
+    a = _drift_model(1, iterations=30, seed=4)
+    torch.rand(7)                                             # the global RNG state does not matter
+    b = _drift_model(1, iterations=30, seed=4)
+    neural.train(a)
+    neural.train(b)
+    x = torch.linspace(-2, 2, 33)[:, None]
+    assert torch.equal(a.value(x, 0.4), b.value(x, 0.4))
+    assert not torch.equal(_drift_model(1, seed=5).value(x, 0.4), _drift_model(1, seed=4).value(x, 0.4))

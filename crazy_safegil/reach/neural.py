@@ -143,7 +143,9 @@ class NeuralValue(nn.Module):
         self.system, self.failure, self.cfg = system, failure, cfg
         self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32))
         self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32))
-        self.net = MLP(system.state_dim + 2, cfg.hidden, cfg.activation, cfg.omega0)
+        with torch.random.fork_rng(devices=[]):     # the initial weights depend on cfg.seed only
+            torch.manual_seed(cfg.seed)
+            self.net = MLP(system.state_dim + 2, cfg.hidden, cfg.activation, cfg.omega0)
 
     @property
     def state_dim(self) -> int:
