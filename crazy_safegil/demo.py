@@ -43,27 +43,34 @@ class DemoConfig:
     dmax: float = 0.3                          # the published flights: dbar ~ 0.3 U(0, 1)
     epochs: int = 30
     hidden: tuple[int, ...] = (32, 32, 32)
-    filter_margin_m: float = 0.10              # BC + filter: safe control when V(x; 0) < this
+    # BC + filter: the safe control (at this lean) when V(x; 0) < margin. The planar value function
+    # assumes instant attitude; the drone lags ~0.1 s, so a full 25 deg bang-bang lean overshoots
+    # into walls and a small margin engages too late (measured on BC policies of this demo).
+    filter_margin_m: float = 0.30
+    filter_angle_deg: float = 10.0
     eval_seed_base: int = 10_000               # evaluation starts, disjoint from the pilot seeds
     pilot_seed_base: int = 0
-    guidance_cell_m: float = 0.2
-    guidance_v_points: int = 11
+    guidance_cell_m: float = 0.15              # coarser grids converge slower here (oscillate), not faster
+    guidance_v_points: int = 13
     guidance_samples: int = 100_000
     guidance_epochs: int = 25
     guidance_compile: bool = True              # torch.compile pays off from medium grids on
+    guidance_eval_samples: int = 50_000
+    guidance_horizon_s: float | None = None    # None: solve to convergence; a number: stop there
     max_time_s: float = 20.0
 
     @staticmethod
     def full() -> "DemoConfig":
         """Paper-sized: up to 16 demonstrations per scene, 5 seeds, 100 flights per cell."""
-        return DemoConfig(demos=(2, 4, 8, 16), seeds=5, trials=100, guidance_cell_m=0.15, guidance_v_points=13,
+        return DemoConfig(demos=(2, 4, 8, 16), seeds=5, trials=100, guidance_cell_m=0.1, guidance_v_points=17,
                           guidance_samples=200_000, guidance_epochs=40)
 
     @staticmethod
     def tiny() -> "DemoConfig":
         """For the end-to-end test: minutes become seconds."""
         return DemoConfig(demos=(1, 2), seeds=1, trials=4, epochs=5, guidance_cell_m=0.3, guidance_v_points=7,
-                          guidance_samples=10_000, guidance_epochs=4, guidance_compile=False, max_time_s=12.0)
+                          guidance_samples=5_000, guidance_epochs=3, guidance_compile=False, max_time_s=12.0,
+                          guidance_eval_samples=4_000, guidance_horizon_s=2.0)
 
 
 def _key(*parts) -> str:
@@ -101,12 +108,14 @@ def guidance_for(scene_name: str, cfg: DemoConfig, cache: Path, progress: Progre
     from crazy_safegil.sim.scene import load_scene
 
     gcfg = problem.GuidanceConfig(cell_m=cfg.guidance_cell_m, v_points=cfg.guidance_v_points)
-    dcfg = distill.DistillConfig(samples=cfg.guidance_samples, epochs=cfg.guidance_epochs)
+    dcfg = distill.DistillConfig(samples=cfg.guidance_samples, epochs=cfg.guidance_epochs,
+                                 eval_samples=cfg.guidance_eval_samples)
     scene = load_scene(scene_name)
     out = cache / "guidance" / f"{scene_name}-{_key(problem.problem_hash(scene, gcfg), dcfg.to_dict())}"
     if not (out / "guidance.json").is_file():
         progress.note(f"building guidance for {scene_name} (grid {problem.grid(scene, gcfg).shape})")
-    build.build(scene, out, gcfg, dcfg, replace(build.SOLVER, compile=cfg.guidance_compile))
+    build.build(scene, out, gcfg, dcfg, replace(build.SOLVER, compile=cfg.guidance_compile,
+                                                horizon=cfg.guidance_horizon_s))
     return out
 
 
@@ -187,14 +196,14 @@ class FilteredController:
     """BC + the least-restrictive safety filter: the policy while V(x; 0) >= margin, else the safe
     control (full lean away from failure) from the scene's value network."""
 
-    def __init__(self, base, runtime, margin_m: float, max_angle_deg: float = 25.0):
-        self.base, self.rt, self.margin, self.max_angle = base, runtime, margin_m, max_angle_deg
+    def __init__(self, base, runtime, margin_m: float, max_angle_deg: float = 25.0, dbar: float = 0.0):
+        self.base, self.rt, self.margin, self.max_angle, self.dbar = base, runtime, margin_m, max_angle_deg, dbar
         self.engaged = 0
 
     def __call__(self, state_log, tof_mm):
         roll, wire_pitch, valid = self.base(state_log, tof_mm)
         x = np.asarray(state_log, dtype=np.float32)[:, [0, 1, 3, 4]]
-        inputs = np.concatenate([np.clip(x, self.rt.lo, self.rt.hi), np.zeros((len(x), 1), np.float32)], 1)
+        inputs = np.concatenate([np.clip(x, self.rt.lo, self.rt.hi), np.full((len(x), 1), self.dbar, np.float32)], 1)
         v, g = self.rt.evaluate(inputs)
         unsafe = v < self.margin
         self.engaged += int(unsafe.sum())
@@ -212,14 +221,15 @@ def evaluate(c_dir: Path, scene_name: str, cfg: DemoConfig, cache: Path, filter_
     from crazy_safegil.sim.scene import load_scene
 
     key = _key("eval", __version__, c_dir.name, scene_name, cfg.trials, cfg.eval_seed_base, cfg.max_time_s,
-               filter_guidance.name if filter_guidance else None, cfg.filter_margin_m, keep_xy)
+               filter_guidance.name if filter_guidance else None, cfg.filter_margin_m, cfg.filter_angle_deg, keep_xy)
     path = cache / "eval" / f"{key}.json"
     if path.is_file():
         return json.loads(path.read_text())
     scene = load_scene(scene_name)
     controller = CController(c_dir)
     if filter_guidance is not None:
-        controller = FilteredController(controller, GuidanceRuntime(filter_guidance, scene), cfg.filter_margin_m)
+        controller = FilteredController(controller, GuidanceRuntime(filter_guidance, scene), cfg.filter_margin_m,
+                                        cfg.filter_angle_deg)
     res = fly_batch(controller, scene, cfg.trials, cfg.eval_seed_base, cfg.max_time_s, keep_xy=keep_xy)
     out = res.summary()
     if keep_xy:

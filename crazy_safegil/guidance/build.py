@@ -98,7 +98,7 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
         net, info = distill.train(vf.to("cpu"), cfg.dbar_max, dcfg, progress, v_limit=cfg.v_limit_m_s)
         torch.save(net.state_dict(), tmp / WEIGHTS_FILE)
         export_onnx(net, tmp / MODEL_FILE)
-        metrics = distill.agreement(vf.to("cpu"), net, cfg.dbar_max, v_limit=cfg.v_limit_m_s)
+        metrics = distill.agreement(vf.to("cpu"), net, cfg.dbar_max, n=dcfg.eval_samples, v_limit=cfg.v_limit_m_s)
         meta = {
             "build_key": key, "scene": scene.to_dict(), "scene_hash": scene.content_hash(),
             "config": cfg.to_dict(), "distill": dcfg.to_dict(), "dbar_max": cfg.dbar_max,
@@ -111,7 +111,8 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
             "metrics": metrics, "version": __version__,
         }
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-        meta["metrics"]["mode_agreement"] = mode_agreement(tmp, vf.to("cpu"), cfg.dbar_max, v_limit=cfg.v_limit_m_s)
+        meta["metrics"]["mode_agreement"] = mode_agreement(tmp, vf.to("cpu"), cfg.dbar_max,
+                                                           n=max(200, dcfg.eval_samples // 25), v_limit=cfg.v_limit_m_s)
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
         if out.exists():
             shutil.rmtree(out)

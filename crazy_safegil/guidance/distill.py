@@ -33,6 +33,7 @@ class DistillConfig:
     lr: float = 3e-3
     grad_weight: float = 0.5
     seed: int = 0
+    eval_samples: int = 50_000       # fresh samples for the agreement figures
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -1,0 +1,71 @@
+"""The teleop loop's timing in real time against the UDP simulator (goal: period jitter p99 <= 2 ms),
+and its CPU time per step.
+
+Starts `safegil sim --udp PORT` as its own process, flies the scripted pilot with the guidance
+network for --seconds of real time through cflib's own udp:// driver, and prints the loop period
+p50, |period - 10 ms| p50/p99/max and the CPU time per step (median, p99).
+
+Run: .venv/bin/python benchmarks/teleop_loop.py [--seconds 60] [--guidance DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+
+import cflib.crtp
+import numpy as np
+
+from crazy_safegil.dataset.store import DatasetWriter
+from crazy_safegil.guidance import build
+from crazy_safegil.guidance.runtime import GuidanceRuntime
+from crazy_safegil.sim.scene import load_scene
+from crazy_safegil.teleop.app import FlyConfig, TeleopApp
+from crazy_safegil.teleop.flight import connect
+from crazy_safegil.teleop.guidance_model import RuntimeValueModel
+from crazy_safegil.teleop.pilots import ScriptedPilotDevice
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--guidance", default=None, help="guidance dir (default: the cached default build of w22)")
+    args = ap.parse_args()
+    scene = load_scene("w22")
+    gdir = args.guidance or build.cached(scene)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = subprocess.Popen([sys.executable, "-m", "crazy_safegil.cli", "sim", "--scene", "w22", "--udp", str(port),
+                               "--auto-reset", "1"], stdout=subprocess.PIPE, text=True)
+    try:
+        server.stdout.readline()
+        cflib.crtp.init_drivers()
+        scf = connect(f"udp://127.0.0.1:{port}", cache_dir=tempfile.mkdtemp())
+        out = tempfile.mkdtemp()
+        writer = DatasetWriter(f"{out}/ds")
+        episodes = max(1, int(args.seconds // 10))
+        cfg = FlyConfig(scene=scene, dmax=0.3, episodes=episodes, episode_timeout_s=20.0)
+        app = TeleopApp(scf.cf, cfg, ScriptedPilotDevice(scene), writer, RuntimeValueModel(GuidanceRuntime(gdir, scene)))
+        app.run()
+        writer.close()
+        scf.close_link()
+        p = np.array(app.stats.periods_s[10:]) * 1000
+        cpu = np.array(app.stats.cpu_s[10:]) * 1e6
+        jit = np.abs(p - 10.0)
+        print(f"teleop loop over UDP, {len(p)} steps ({len(p) / 100:.0f} s), {episodes} episodes, "
+              f"{os.cpu_count()} cores:")
+        print(f"  period p50 {np.median(p):.3f} ms; |period - 10 ms| p50 {np.median(jit):.3f} ms, "
+              f"p99 {np.percentile(jit, 99):.3f} ms, max {jit.max():.2f} ms (goal p99 <= 2 ms); "
+              f"overruns {app.stats.overruns}")
+        print(f"  CPU per step: median {np.median(cpu):.0f} us, p99 {np.percentile(cpu, 99):.0f} us")
+    finally:
+        server.terminate()
+        server.wait(5)
+
+
+if __name__ == "__main__":
+    main()
