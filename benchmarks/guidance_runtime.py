@@ -12,6 +12,7 @@ import json
 import os
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -49,11 +50,14 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", default="w11,w22,w23,w22c")
     ap.add_argument("--resolve", action="store_true", help="time the grid solve again (not only the build's)")
+    ap.add_argument("--root", default=None,
+                    help="use the builds found under this folder (e.g. cache/demo/guidance) instead of cache/guidance")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores, onnxruntime CPU, 1 intra-op thread per query")
     for name in args.scenes.split(","):
         scene = load_scene(name)
-        directory = build.cached(scene)
+        found = sorted(Path(args.root).glob(f"{name}-*/guidance.json")) if args.root else []
+        directory = found[-1].parent if found else build.cached(scene)
         meta = json.loads((directory / "guidance.json").read_text())
         rt = GuidanceRuntime(directory, scene)
         hidden = meta["hidden"]

@@ -29,7 +29,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim-eval": ("crazy_safegil.export.cli", "fly an exported C policy on board the simulator"),
     "flash": ("crazy_safegil.export.cli", "flash a firmware image to a Crazyflie over the radio"),
     "demo": ("crazy_safegil.demo", "the end-to-end demo (what `make demo` runs)"),
-    "study": ("crazy_safegil.study.cli", "SAFE-GIL vs baselines: the navigation (dubins) and taxiing studies"),
 }
 
 

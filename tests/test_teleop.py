@@ -195,7 +195,12 @@ def test_killed_process_keeps_finished_episodes(tmp_path):
             if (out / "meta" / "info.json").is_file() and store.read_info(out)["total_episodes"] >= 1:
                 break
             time.sleep(0.05)
-        time.sleep(1.0)                         # well into the next episode
+        # Kill it once the next episode's journal holds a few flushes of frames.
+        while time.monotonic() < deadline:
+            journals = list((out / "journal").glob("episode-*.jsonl")) if (out / "journal").is_dir() else []
+            if journals and journals[0].read_text().count("\n") > 250:
+                break
+            time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
     finally:
