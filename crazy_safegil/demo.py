@@ -404,6 +404,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", default="cache/demo", help="stage cache (default cache/demo)")
     p.add_argument("--trials", type=int, default=None, help="evaluation flights per cell")
     p.add_argument("--seeds", type=int, default=None, help="policy training seeds")
+    p.add_argument("--dmax", type=float, default=None, help="SAFE-GIL's dmax (fraction of 25 deg; default 0.3)")
     p.set_defaults(func=run_demo)
 
 
@@ -417,6 +418,10 @@ def run_demo(args) -> int:
         cfg = replace(cfg, trials=args.trials)
     if args.seeds is not None:
         cfg = replace(cfg, seeds=args.seeds)
+    if args.dmax is not None:
+        if not 0.0 <= args.dmax <= 0.5:
+            raise UserError(f"--dmax {args.dmax} is outside [0, 0.5], the guidance model's range")
+        cfg = replace(cfg, dmax=args.dmax)
     if cfg.trials < 1 or cfg.seeds < 1:
         raise UserError("--trials and --seeds must be at least 1")
     t0 = time.perf_counter()
