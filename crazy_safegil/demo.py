@@ -299,10 +299,11 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
     return res
 
 
-def table_markdown(res: DemoResult) -> str:
+def table_markdown(res: DemoResult, which: str = "table") -> str:
+    """The collision-rate table (`which="table"`) or the goal-rate table (`"goal"`)."""
     head = "| method | " + " | ".join(f"{s} ({'unseen' if s in UNSEEN else 'seen'})" for s in EVAL_SCENES) + " |"
     rows = [head, "|---|" + "---|" * len(EVAL_SCENES)]
-    for label, by_scene in res.table.items():
+    for label, by_scene in getattr(res, which).items():
         cells = []
         for s in EVAL_SCENES:
             r = np.array(by_scene[s]) * 100
@@ -375,6 +376,12 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path) -> None:
         "",
         "Paper, Table III (hardware): BC 20-80 % collisions, SAFE-GIL 0 %.",
         "",
+        "## Goal rate (reached the goal box within the time limit; the rest collided or timed out)",
+        "",
+        table_markdown(res, "goal"),
+        "",
+        "A collision rate alone can flatter a policy that stops short of the goal: read both tables.",
+        "",
         "![trajectories](trajectories.png)",
         "",
         "![value distribution](value_distribution.png)",
@@ -427,7 +434,10 @@ def run_demo(args) -> int:
     t0 = time.perf_counter()
     out = Path(args.out)
     res = run(cfg, out, Path(args.cache))
+    print("collision rate:")
     print(table_markdown(res))
+    print("goal rate:")
+    print(table_markdown(res, "goal"))
     unseen = {m: float(np.mean([np.mean(res.table[m][s]) for s in UNSEEN])) for m in res.table}
     print(f"unseen scenes: BC {100 * unseen['BC']:.0f} % collisions, SAFE-GIL {100 * unseen['SAFE-GIL']:.0f} %, "
           f"BC + filter {100 * unseen['BC + filter']:.0f} %")
