@@ -5,7 +5,6 @@ import argparse
 import logging
 import signal
 import threading
-import time
 
 
 def register(sub: argparse._SubParsersAction) -> None:

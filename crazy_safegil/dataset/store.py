@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -32,6 +31,7 @@ import pyarrow.parquet as pq
 from crazy_safegil import __version__
 from crazy_safegil.dataset import schema
 from crazy_safegil.errors import UserError
+from crazy_safegil.files import atomic_write_bytes
 
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-000/file-000.parquet"
@@ -42,28 +42,14 @@ class DatasetError(UserError):
     """A dataset folder that cannot be read or written as asked."""
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _atomic_write_table(path: Path, table: pa.Table) -> None:
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
-    _atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    atomic_write_bytes(path, sink.getvalue().to_pybytes())
 
 
 def _atomic_write_json(path: Path, obj) -> None:
-    _atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, allow_nan=False) + "\n").encode())
 
 
 def _frames_table(frames: list[dict]) -> pa.Table:
@@ -226,7 +212,7 @@ def _write_meta(root: Path, episodes: list[dict], task: str, info_extra: dict | 
         info_extra = {k: old[k] for k in ("guidance",) if k in old}
     table = pa.Table.from_pylist(episodes, schema=schema.EPISODE_SCHEMA)
     _atomic_write_table(root / EPISODES_PATH, table)
-    _atomic_write_bytes(root / "meta" / "tasks.jsonl", (json.dumps({"task_index": 0, "task": task}) + "\n").encode())
+    atomic_write_bytes(root / "meta" / "tasks.jsonl", (json.dumps({"task_index": 0, "task": task}) + "\n").encode())
     _atomic_write_json(root / "meta" / "stats.json", _stats(root, episodes))
     _atomic_write_json(root / "meta" / "info.json", {
         "codebase_version": schema.CODEBASE_VERSION, "robot_type": schema.ROBOT_TYPE, "fps": schema.FPS,

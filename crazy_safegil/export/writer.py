@@ -20,6 +20,7 @@ from crazy_safegil.export.cgen import generate_c
 from crazy_safegil.export.fold import FoldedPolicy, fold
 from crazy_safegil.export.onnx_io import to_onnx_bytes
 from crazy_safegil.train.policy import load_run
+from crazy_safegil.files import atomic_write_bytes
 
 C_FILES = ("policy.h", "policy_weights.c", "policy.c")
 
@@ -53,18 +54,6 @@ def check_onnx(model, policy: FoldedPolicy, onnx_bytes: bytes, n: int = 2000) ->
     return float(np.abs(got - ref).max())
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_c_dir(c_dir: Path, files: dict[str, str]) -> None:
     c_dir = Path(c_dir)
     if c_dir.exists() and not c_dir.is_dir():
@@ -81,7 +70,7 @@ def write_c_dir(c_dir: Path, files: dict[str, str]) -> None:
             raise
         return
     for name, text in files.items():          # an existing folder (e.g. firmware_policy/src): file by file
-        _atomic_write(c_dir / name, text.encode())
+        atomic_write_bytes(c_dir / name, text.encode())
 
 
 def export_model(model, features, onnx_path=None, c_dir=None, meta: dict | None = None) -> dict:
@@ -95,7 +84,7 @@ def export_model(model, features, onnx_path=None, c_dir=None, meta: dict | None 
     onnx_bytes = to_onnx_bytes(policy)
     err = check_onnx(model, policy, onnx_bytes)
     if onnx_path is not None:
-        _atomic_write(Path(onnx_path), onnx_bytes)
+        atomic_write_bytes(Path(onnx_path), onnx_bytes)
     if c_dir is not None:
         write_c_dir(Path(c_dir), files)
     return {"onnx": str(onnx_path) if onnx_path else None, "c_dir": str(c_dir) if c_dir else None,

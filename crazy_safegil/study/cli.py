@@ -1,7 +1,6 @@
 """`safegil study dubins|taxi`: the paper's navigation and taxiing studies."""
 from __future__ import annotations
 
-import argparse
 import shlex
 import sys
 from pathlib import Path

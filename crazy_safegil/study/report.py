@@ -13,12 +13,10 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from crazy_safegil.study.methods import METHODS
 
 COLORS = {"bc": "tab:blue", "safegil": "tab:orange", "gaussian": "tab:green", "uniform": "tab:purple",
           "dart": "tab:brown", "dagger": "tab:gray", "safegil+dagger": "tab:red", "bc+filter": "tab:cyan",

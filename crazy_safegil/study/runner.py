@@ -11,13 +11,11 @@ but from their own stream, so they are held out from everything that is trained.
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import numpy as np
 
