@@ -23,6 +23,7 @@ import torch
 
 from crazy_safegil.guidance.build import solve_grid
 from crazy_safegil.guidance.problem import GuidanceConfig
+from crazy_safegil.guidance import problem
 from crazy_safegil.reach import neural, quadrotor6d
 from crazy_safegil.reach.solver import SolverSettings
 from crazy_safegil.sim.scene import load_scene
@@ -50,7 +51,7 @@ def main(argv=None) -> dict:
 
     scene = load_scene(args.scene)
     gcfg = GuidanceConfig(cell_m=args.grid_cell, v_points=args.grid_v_points, levels=3)
-    qcfg = quadrotor6d.Quadrotor6DConfig(guidance=gcfg)
+    qcfg = problem.Guidance6DConfig(guidance=gcfg)
     t0 = time.perf_counter()
     grid_vf = solve_grid(scene, gcfg, SolverSettings(tolerance=5e-3, max_horizon=10, compile=False))
     t_grid = time.perf_counter() - t0
@@ -61,8 +62,8 @@ def main(argv=None) -> dict:
           f"{grid_vf.meta['converged']} at {grid_vf.meta['horizon']:.2f} s; grid at T = {args.horizon:g} s vs "
           f"converged: agreement {ceiling['agreement']:.4f} (|V| > 0.05: {ceiling['agreement_confident']:.4f})")
 
-    lo, hi = quadrotor6d.box(scene, qcfg)
-    fail = quadrotor6d.failure(scene, qcfg)
+    lo, hi = problem.box_6d(scene, qcfg)
+    fail = problem.failure_6d(scene, qcfg)
     lift = lambda x4: quadrotor6d.lift_planar(x4, scene.flight_height_m)  # noqa: E731
     rows = []
     model = None

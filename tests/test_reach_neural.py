@@ -10,6 +10,7 @@ import torch
 from crazy_safegil.errors import UserError
 from crazy_safegil.guidance.problem import GuidanceConfig
 from crazy_safegil.guidance.problem import failure as planar_failure
+from crazy_safegil.guidance import problem
 from crazy_safegil.reach import neural, quadrotor6d, sets
 from crazy_safegil.reach.grid import Grid
 from crazy_safegil.reach.query import ValueFunction
@@ -56,20 +57,20 @@ def test_quadrotor_hamiltonian_equals_brute_force(az_d_scale):
 
 def test_quadrotor_failure_is_planar_failure_capped_by_height():
     scene = load_scene("w11")
-    cfg = quadrotor6d.Quadrotor6DConfig(guidance=GuidanceConfig(cell_m=0.3, v_points=7, levels=3))
-    lo, hi = quadrotor6d.box(scene, cfg)
+    cfg = problem.Guidance6DConfig(guidance=GuidanceConfig(cell_m=0.3, v_points=7, levels=3))
+    lo, hi = problem.box_6d(scene, cfg)
     gen = torch.Generator().manual_seed(1)
     x4 = torch.tensor([lo[0], lo[1], lo[3], lo[4]]) + torch.rand(500, 4, generator=gen) * (
         torch.tensor([hi[0], hi[1], hi[3], hi[4]]) - torch.tensor([lo[0], lo[1], lo[3], lo[4]]))
     x6 = quadrotor6d.lift_planar(x4, scene.flight_height_m)
-    l6 = quadrotor6d.failure(scene, cfg)(list(x6.unbind(-1)))
+    l6 = problem.failure_6d(scene, cfg)(list(x6.unbind(-1)))
     l4 = planar_failure(scene, cfg.guidance)(list(x4.unbind(-1)))
     cap = min(scene.flight_height_m - cfg.z_floor_m, scene.ceiling_m - cfg.ceiling_clearance_m - scene.flight_height_m,
               cfg.vz_limit_m_s)
     assert torch.allclose(l6, torch.clamp(l4, max=cap), atol=1e-6)
     below = x6.clone()
     below[:, 2] = cfg.z_floor_m - 0.05
-    assert bool((quadrotor6d.failure(scene, cfg)(list(below.unbind(-1))) < 0).all())
+    assert bool((problem.failure_6d(scene, cfg)(list(below.unbind(-1))) < 0).all())
 
 
 def _drift_model(dim=1, **kw):
@@ -78,14 +79,14 @@ def _drift_model(dim=1, **kw):
 
 
 def test_exact_parameterisation_is_l_at_tau_zero_and_gradient_matches_differences():
-    m = quadrotor6d.Quadrotor6DConfig()
+    m = problem.Guidance6DConfig()
     scene = load_scene("w11")
-    lo, hi = quadrotor6d.box(scene, m)
-    model = neural.NeuralValue(m.system(), quadrotor6d.failure(scene, m), lo, hi, neural.NeuralConfig(seed=3))
+    lo, hi = problem.box_6d(scene, m)
+    model = neural.NeuralValue(m.system(), problem.failure_6d(scene, m), lo, hi, neural.NeuralConfig(seed=3))
     gen = torch.Generator().manual_seed(2)
     x = torch.tensor(lo) + torch.rand(256, 6, generator=gen) * (torch.tensor(hi) - torch.tensor(lo))
     b = 0.5 * torch.rand(256, generator=gen)
-    l = quadrotor6d.failure(scene, m)(list(x.unbind(-1)))
+    l = problem.failure_6d(scene, m)(list(x.unbind(-1)))
     assert torch.allclose(model.value(x, b, tau=0.0), l, atol=1e-6)
     assert not torch.allclose(model.value(x, b), l, atol=1e-3)         # the network does act at tau = T
     # grad V (FD of l + autograd of the net) against central differences of V, away from kinks of l
@@ -147,9 +148,9 @@ def test_validate_against_grid_and_checkpoint_round_trip(tmp_path):
     assert torch.equal(back.value(x, 0.3), model.value(x, 0.3))
 
     scene = load_scene("w11")
-    qcfg = quadrotor6d.Quadrotor6DConfig(az_max_m_s2=3.0)
-    lo, hi = quadrotor6d.box(scene, qcfg)
-    q = neural.NeuralValue(qcfg.system(), quadrotor6d.failure(scene, qcfg), lo, hi,
+    qcfg = problem.Guidance6DConfig(az_max_m_s2=3.0)
+    lo, hi = problem.box_6d(scene, qcfg)
+    q = neural.NeuralValue(qcfg.system(), problem.failure_6d(scene, qcfg), lo, hi,
                            neural.NeuralConfig(activation="tanh", hidden=(16, 16)))
     neural.save(tmp_path / "q.pt", q)
     q2 = neural.load(tmp_path / "q.pt")

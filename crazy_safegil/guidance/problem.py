@@ -15,12 +15,16 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING
 
 from crazy_safegil.reach import sets
 from crazy_safegil.reach.grid import Grid
 from crazy_safegil.reach.systems import CrazyflieGuidance
 from crazy_safegil.sim.scene import Scene
+
+if TYPE_CHECKING:
+    from crazy_safegil.reach.quadrotor6d import Quadrotor6D
 
 
 @dataclass(frozen=True)
@@ -48,17 +52,24 @@ class GuidanceConfig:
         return asdict(self)
 
 
-def failure(scene: Scene, cfg: GuidanceConfig) -> sets.Shape:
+def course_parts(scene: Scene, cfg: GuidanceConfig, xy_axes=(0, 1), v_axes=(2, 3)) -> list[sets.Shape]:
+    """The failure parts of a course on the given state axes: grown cylinders, the outside of
+    the shrunk arena, and the speed limit."""
     grow = cfg.drone_radius_m + cfg.margin_m
     lo, hi = scene.arena_lo_m, scene.arena_hi_m
-    arena = sets.Box((lo[0] + grow, lo[1] + grow), (hi[0] - grow, hi[1] - grow), axes=(0, 1))
-    parts = [sets.Circle((c.x_m, c.y_m), c.radius_m + grow, axes=(0, 1)) for c in scene.cylinders]
+    arena = sets.Box((lo[0] + grow, lo[1] + grow), (hi[0] - grow, hi[1] - grow), axes=xy_axes)
+    parts = [sets.Circle((c.x_m, c.y_m), c.radius_m + grow, axes=xy_axes) for c in scene.cylinders]
     # The planar model bounds no speed: under a disturbance the velocity can grow past the grid,
     # whose edges then leak value and the solve never converges. Treating |v| > v_limit as failure
     # closes the problem; the pilots fly at <= 0.8 m/s, well inside it.
     vl = cfg.v_limit_m_s
-    speed = sets.Box((-vl, -vl), (vl, vl), axes=(2, 3))
-    return sets.Union(*parts, sets.Complement(arena), sets.Complement(speed))
+    speed = sets.Box((-vl, -vl), (vl, vl), axes=v_axes)
+    return [*parts, sets.Complement(arena), sets.Complement(speed)]
+
+
+def failure(scene: Scene, cfg: GuidanceConfig) -> sets.Shape:
+    """l(x) on (x, y, vx, vy), m."""
+    return sets.Union(*course_parts(scene, cfg))
 
 
 def grid(scene: Scene, cfg: GuidanceConfig) -> Grid:
@@ -73,3 +84,43 @@ def problem_hash(scene: Scene, cfg: GuidanceConfig) -> str:
     """Content key of a guidance build: the scene's geometry and every setting."""
     blob = json.dumps({"scene": scene.content_hash(), "config": cfg.to_dict()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class Guidance6DConfig:
+    """The full model (reach.quadrotor6d) on a course: the planar settings plus the vertical ones."""
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    az_max_m_s2: float = 2.0          # |vertical acceleration command| about hover
+    az_d_scale_m_s2: float = 0.0      # vertical disturbance bound = dbar x this (paper: none)
+    z_floor_m: float = 0.2            # failure below (the published evaluation: 0.37 m)
+    ceiling_clearance_m: float = 0.1  # failure above scene.ceiling_m - this
+    vz_limit_m_s: float = 1.2         # |vz| above this counts as failure
+    vz_max_m_s: float = 1.5           # sampled vz extent (as GuidanceConfig.v_max_m_s for vx, vy)
+
+    def system(self) -> "Quadrotor6D":
+        from crazy_safegil.reach.quadrotor6d import Quadrotor6D
+
+        g = self.guidance
+        return Quadrotor6D(g=g.gravity_m_s2, u_max=math.radians(g.u_max_deg), d_scale=math.radians(g.d_scale_deg),
+                           az_max=self.az_max_m_s2, az_d_scale=self.az_d_scale_m_s2)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def failure_6d(scene, cfg: Guidance6DConfig = Guidance6DConfig()) -> sets.Shape:
+    """l(x) on (x, y, z, vx, vy, vz): the planar course lifted, union the floor (z < z_floor_m;
+    the published evaluation used 0.37 m), the ceiling and the |vz| limit (which closes the
+    problem as the planar speed limit does). Signed distances in m."""
+    height = sets.Box((cfg.z_floor_m,), (scene.ceiling_m - cfg.ceiling_clearance_m,), axes=(2,))
+    climb = sets.Box((-cfg.vz_limit_m_s,), (cfg.vz_limit_m_s,), axes=(5,))
+    return sets.Union(*course_parts(scene, cfg.guidance, xy_axes=(0, 1), v_axes=(3, 4)),
+                      sets.Complement(height), sets.Complement(climb))
+
+
+def box_6d(scene, cfg: Guidance6DConfig = Guidance6DConfig()) -> tuple[list[float], list[float]]:
+    """The sampled state box: arena x floor-to-ceiling (0 .. ceiling) x velocities."""
+    g = cfg.guidance
+    lo, hi = scene.arena_lo_m, scene.arena_hi_m
+    v, vz = g.v_max_m_s, cfg.vz_max_m_s
+    return ([lo[0], lo[1], 0.0, -v, -v, -vz], [hi[0], hi[1], float(scene.ceiling_m), v, v, vz])

@@ -18,21 +18,15 @@ per axis:
         + g |p_vy| tan(u_max - dbar d_scale) + |p_vz| (az_max - dbar az_d_scale),
 valid for either sign of the net authority (dbar d_scale > u_max makes it negative).
 
-Failure (l <= 0): the planar failure of guidance.problem (cylinders grown by the
-drone radius + margin, leaving the shrunk arena, |vx| or |vy| > v_limit) union the
-floor z < z_floor_m (0.2 m by default; the published evaluation used 0.37 m), the
-ceiling z > scene ceiling - ceiling_clearance_m, and |vz| > vz_limit_m_s (1.2 m/s,
-which closes the problem as the planar speed limit does). Signed distances in m.
+The failure set of an obstacle course for this model is the guidance problem's
+(`crazy_safegil.guidance.problem.failure_6d`): this module is only the dynamics.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
 
 import torch
 
-from crazy_safegil.guidance.problem import GuidanceConfig
-from crazy_safegil.reach import sets
 from crazy_safegil.reach.systems import InjectedInput
 
 
@@ -76,48 +70,6 @@ class Quadrotor6D(InjectedInput):
         vert = self.az_max - dbar * self._d_scale[2]
         return (p[0] * x[3] + p[1] * x[4] + p[2] * x[5]
                 + self.g * tilt * (p[3].abs() + p[4].abs()) + vert * p[5].abs())
-
-
-@dataclass(frozen=True)
-class Quadrotor6DConfig:
-    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
-    az_max_m_s2: float = 2.0          # |vertical acceleration command| about hover
-    az_d_scale_m_s2: float = 0.0      # vertical disturbance bound = dbar x this (paper: none)
-    z_floor_m: float = 0.2            # failure below (the published evaluation: 0.37 m)
-    ceiling_clearance_m: float = 0.1  # failure above scene.ceiling_m - this
-    vz_limit_m_s: float = 1.2         # |vz| above this counts as failure
-    vz_max_m_s: float = 1.5           # sampled vz extent (as GuidanceConfig.v_max_m_s for vx, vy)
-
-    def system(self) -> Quadrotor6D:
-        g = self.guidance
-        return Quadrotor6D(g=g.gravity_m_s2, u_max=math.radians(g.u_max_deg), d_scale=math.radians(g.d_scale_deg),
-                           az_max=self.az_max_m_s2, az_d_scale=self.az_d_scale_m_s2)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-def failure(scene, cfg: Quadrotor6DConfig = Quadrotor6DConfig()) -> sets.Shape:
-    """l(x) on (x, y, z, vx, vy, vz): the planar failure lifted, union floor, ceiling and |vz| limit."""
-    g = cfg.guidance
-    grow = g.drone_radius_m + g.margin_m
-    lo, hi = scene.arena_lo_m, scene.arena_hi_m
-    arena = sets.Box((lo[0] + grow, lo[1] + grow), (hi[0] - grow, hi[1] - grow), axes=(0, 1))
-    poles = [sets.Circle((c.x_m, c.y_m), c.radius_m + grow, axes=(0, 1)) for c in scene.cylinders]
-    vl = g.v_limit_m_s
-    speed = sets.Box((-vl, -vl), (vl, vl), axes=(3, 4))
-    height = sets.Box((cfg.z_floor_m,), (scene.ceiling_m - cfg.ceiling_clearance_m,), axes=(2,))
-    climb = sets.Box((-cfg.vz_limit_m_s,), (cfg.vz_limit_m_s,), axes=(5,))
-    return sets.Union(*poles, sets.Complement(arena), sets.Complement(speed),
-                      sets.Complement(height), sets.Complement(climb))
-
-
-def box(scene, cfg: Quadrotor6DConfig = Quadrotor6DConfig()) -> tuple[list[float], list[float]]:
-    """The sampled state box: arena x floor-to-ceiling (0 .. ceiling) x velocities."""
-    g = cfg.guidance
-    lo, hi = scene.arena_lo_m, scene.arena_hi_m
-    v, vz = g.v_max_m_s, cfg.vz_max_m_s
-    return ([lo[0], lo[1], 0.0, -v, -v, -vz], [hi[0], hi[1], float(scene.ceiling_m), v, v, vz])
 
 
 def lift_planar(x4: torch.Tensor, z: float, vz: float = 0.0) -> torch.Tensor:
