@@ -43,6 +43,7 @@ class DemoConfig:
     dmax: float = 0.3                          # the published flights: dbar ~ 0.3 U(0, 1)
     epochs: int = 30
     hidden: tuple[int, ...] = (32, 32, 32)
+    features: tuple[str, ...] | None = None    # policy inputs (None: the trainer's default y, vx, vy, ToF)
     # BC + filter: the safe control (at this lean) when V(x; 0) < margin. The planar value function
     # assumes instant attitude; the drone lags ~0.1 s, so a full 25 deg bang-bang lean overshoots
     # into walls and a small margin engages too late (measured on BC policies of this demo).
@@ -176,6 +177,8 @@ def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoCon
     from crazy_safegil.train.policy import TrainConfig, train_run
 
     tcfg = TrainConfig(hidden=cfg.hidden, epochs=cfg.epochs, seed=seed)
+    if cfg.features:
+        tcfg = replace(tcfg, features=tuple(cfg.features))
     key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg))
     out = cache / "train" / f"{method}-k{demos}-s{seed}-{key}"
     if not (out / "config.json").is_file():
@@ -412,6 +415,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--trials", type=int, default=None, help="evaluation flights per cell")
     p.add_argument("--seeds", type=int, default=None, help="policy training seeds")
     p.add_argument("--dmax", type=float, default=None, help="SAFE-GIL's dmax (fraction of 25 deg; default 0.3)")
+    p.add_argument("--features", default=None, help="policy inputs, as `safegil train --features` (e.g. x,y,vx,vy,tof)")
     p.set_defaults(func=run_demo)
 
 
@@ -425,6 +429,10 @@ def run_demo(args) -> int:
         cfg = replace(cfg, trials=args.trials)
     if args.seeds is not None:
         cfg = replace(cfg, seeds=args.seeds)
+    if args.features:
+        from crazy_safegil.train.policy import parse_features
+
+        cfg = replace(cfg, features=parse_features(args.features))
     if args.dmax is not None:
         if not 0.0 <= args.dmax <= 0.5:
             raise UserError(f"--dmax {args.dmax} is outside [0, 0.5], the guidance model's range")

@@ -159,8 +159,9 @@ class DatasetWriter:
                 self.end_episode(outcome)
             else:
                 self.discard_episode()
-        if not is_dataset(self.root):
-            _write_meta(self.root, self._episodes, self.task, self.info_extra)
+        # Statistics read every frame, so they are written once here, not after each episode
+        # (that would stall the 100 Hz loop, longer with every episode recorded).
+        _write_meta(self.root, self._episodes, self.task, self.info_extra, with_stats=True)
 
 
 def _jsonable(v):
@@ -195,7 +196,7 @@ def _commit_episode(root: Path, episodes: list[dict], meta: dict, frames: list[d
         "tasks": [task], "status": status, "outcome": outcome, "scene": meta["scene"], "pilot": meta["pilot"],
         "seed": meta["seed"], "guided": meta["guided"], "dmax": meta["dmax"],
     })
-    _write_meta(root, episodes, task, info_extra)
+    _write_meta(root, episodes, task, info_extra, with_stats=False)
 
 
 def _default(f: schema.Feature):
@@ -206,14 +207,16 @@ def _default(f: schema.Feature):
     return [math.nan] * f.shape[0] if f.shape != (1,) else math.nan
 
 
-def _write_meta(root: Path, episodes: list[dict], task: str, info_extra: dict | None = None) -> None:
+def _write_meta(root: Path, episodes: list[dict], task: str, info_extra: dict | None = None,
+                with_stats: bool = True) -> None:
     if info_extra is None and (root / "meta" / "info.json").is_file():
         old = json.loads((root / "meta" / "info.json").read_text())
         info_extra = {k: old[k] for k in ("guidance",) if k in old}
     table = pa.Table.from_pylist(episodes, schema=schema.EPISODE_SCHEMA)
     _atomic_write_table(root / EPISODES_PATH, table)
     atomic_write_bytes(root / "meta" / "tasks.jsonl", (json.dumps({"task_index": 0, "task": task}) + "\n").encode())
-    _atomic_write_json(root / "meta" / "stats.json", _stats(root, episodes))
+    if with_stats or not (root / "meta" / "stats.json").is_file():
+        _atomic_write_json(root / "meta" / "stats.json", _stats(root, episodes) if with_stats else {})
     _atomic_write_json(root / "meta" / "info.json", {
         "codebase_version": schema.CODEBASE_VERSION, "robot_type": schema.ROBOT_TYPE, "fps": schema.FPS,
         "total_episodes": len(episodes), "total_frames": sum(e["length"] for e in episodes),
@@ -270,6 +273,8 @@ def recover(root: str | Path) -> list[int]:
                             "fly the course to the goal")
             recovered.append(meta["episode_index"])
         path.unlink()
+    if recovered:
+        _write_meta(root, episodes, "fly the course to the goal", None, with_stats=True)
     return recovered
 
 
