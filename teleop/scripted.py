@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from crazy_safegil.gridpath import cost_to_go
 from crazy_safegil.sim.scene import Scene
 
 
@@ -60,7 +61,7 @@ class CostToGo:
         blocked = clear < style.hard_clearance_m
         glo, ghi = np.array(scene.goal_lo_m), np.array(scene.goal_hi_m)
         goal = (gx >= glo[0]) & (gx <= ghi[0]) & (gy >= glo[1]) & (gy <= ghi[1]) & ~blocked
-        self.cost = _dijkstra(penalty, blocked, goal)
+        self.cost = cost_to_go(goal, blocked, penalty)
 
     def cell(self, xy) -> tuple[int, int]:
         ij = np.clip(np.round((np.asarray(xy) - self.lo) / self.res).astype(int), 0, np.array(self.shape) - 1)
@@ -80,30 +81,6 @@ class CostToGo:
                 break
             i, j = best[1], best[2]
         return self.lo + self.res * np.array([i, j], dtype=float)
-
-
-def _dijkstra(penalty: np.ndarray, blocked: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    import heapq
-
-    nx, ny = penalty.shape
-    cost = np.full(penalty.shape, np.inf)
-    heap = [(0.0, int(i), int(j)) for i, j in zip(*np.nonzero(goal))]
-    for _, i, j in heap:
-        cost[i, j] = 0.0
-    heapq.heapify(heap)
-    steps = [(di, dj, math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
-    while heap:
-        c, i, j = heapq.heappop(heap)
-        if c > cost[i, j]:
-            continue
-        for di, dj, length in steps:
-            a, b = i + di, j + dj
-            if 0 <= a < nx and 0 <= b < ny and not blocked[a, b]:
-                nc = c + length * 0.5 * (penalty[i, j] + penalty[a, b])
-                if nc < cost[a, b]:
-                    cost[a, b] = nc
-                    heapq.heappush(heap, (nc, a, b))
-    return cost
 
 
 class ScriptedPilot:

@@ -144,10 +144,6 @@ def check(directory: str | Path) -> dict:
     return metrics
 
 
-def describe(cfg: problem.GuidanceConfig) -> str:
-    return ", ".join(f"{k}={v}" for k, v in asdict(cfg).items())
-
-
 def cached(scene: Scene, cache_root: str | Path = "cache/guidance", cfg: problem.GuidanceConfig = problem.GuidanceConfig(),
            dcfg: distill.DistillConfig = distill.DistillConfig(), settings: SolverSettings = SOLVER,
            device: str = "cpu", progress=None) -> Path:

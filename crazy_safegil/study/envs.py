@@ -14,7 +14,6 @@ function used for guidance and filtering is computed for exactly this model.
 """
 from __future__ import annotations
 
-import heapq
 import math
 from functools import lru_cache
 
@@ -22,6 +21,7 @@ import numpy as np
 import torch
 
 from crazy_safegil.collect.rollout import COLLISION, GOAL, OUT_OF_BOUNDS, RUNNING
+from crazy_safegil.gridpath import cost_to_go
 from crazy_safegil.errors import UserError
 from crazy_safegil.reach.scenes import get_scene
 from crazy_safegil.reach.systems import make_system
@@ -50,23 +50,7 @@ def geodesic_field(scene_name: str = "paper", n: int = 101, clearance: float = 0
     pts = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], 1)
     free = (eval_shape(sc.failure, pts) > clearance).reshape(n, n)
     goal = (eval_shape(sc.goal, pts) <= 0).reshape(n, n)
-    dist = np.full((n, n), np.inf)
-    heap = []
-    for i, j in zip(*np.nonzero(goal)):
-        dist[i, j] = 0.0
-        heap.append((0.0, int(i), int(j)))
-    heapq.heapify(heap)
-    hx = xs[1] - xs[0]
-    nbrs = [(di, dj, hx * math.hypot(di, dj)) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
-    while heap:
-        dcur, i, j = heapq.heappop(heap)
-        if dcur > dist[i, j]:
-            continue
-        for di, dj, w in nbrs:
-            a, b = i + di, j + dj
-            if 0 <= a < n and 0 <= b < n and free[a, b] and dcur + w < dist[a, b]:
-                dist[a, b] = dcur + w
-                heapq.heappush(heap, (dcur + w, a, b))
+    dist = cost_to_go(goal, ~free, cell_m=xs[1] - xs[0])
     finite = np.isfinite(dist)
     dist[~finite] = 1.5 * dist[finite].max()
     return dist, tuple(lo), tuple(hi)
