@@ -34,7 +34,7 @@ def run_ours(grid: int, dbar: float, scheme: str, cache: str, out: str, extra=()
     env = dict(os.environ, TORCHINDUCTOR_CACHE_DIR=os.path.join(cache, "inductor"),
                SAFEGIL_KERNEL_CACHE=os.path.join(cache, "kernels"))
     cmd = [sys.executable, "-m", "crazy_safegil.cli", "reach", "dubins", "--scene", "circle", "--grid", str(grid),
-           "--dbar", str(dbar), "--scheme", scheme, "--out", out, *extra]
+           "--dbar", str(dbar), "--scheme", scheme, "--out", out, "--overwrite", *extra]
     t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     res = subprocess.run(cmd, env=env, capture_output=True, text=True)
     total, cpu1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -118,11 +118,17 @@ class Firmware:
         """Reboot: drone on the floor at the scene's start, commander, supervisor and planner as at power-on.
 
         keep_time keeps the tick counter, so a connected client sees monotonic log timestamps.
+        A reboot without a new seed is the next boot of the same drone: it stands somewhere else in
+        the start box (a pilot sets it down by hand, never twice on the same spot) with fresh sensor
+        noise, the boot-th draw of the seed, so a session of episodes is reproducible and each
+        episode starts apart.
         """
         tick = getattr(self, "tick", 0) if keep_time else 0
         if seed is not None:
-            self.seed = seed
-        rng = np.random.default_rng(self.seed)
+            self.seed, self.boot = seed, 0
+        else:
+            self.boot = getattr(self, "boot", -1) + 1
+        rng = np.random.default_rng(self.seed if self.boot == 0 else (self.seed, self.boot))
         self._rng = rng
         lo, hi = np.asarray(self.scene.start_lo_m), np.asarray(self.scene.start_hi_m)
         xy = lo + (hi - lo) * rng.random(2)

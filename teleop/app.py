@@ -52,6 +52,7 @@ TAKEOFF_S = 1.5
 MAX_FAILED_TAKEOFFS = 3
 RESET_SAMPLES = 5            # telemetry samples to wait after a simulator reset (the reboot shows in the log)
 RESET_TIMEOUT_S = 1.0
+PARAM_FETCH_TIMEOUT_S = 10.0
 Z_MIN_M, Z_MAX_M = 0.2, 1.5
 
 
@@ -147,7 +148,7 @@ class TeleopApp:
         self._pending_open = False
         self._descent: landing.Descent | None = None
         self._z_sp = 0.0                 # the last height setpoint sent (m)
-        self._reset_wait = None      # (samples still to see, deadline) after a simulator reset
+        self._reset_wait = None      # (answer, its callback, deadline) after a simulator reset
         self.link_lost = False
         self._lost_s = 0.0               # how long the link has been lost (s of loop periods)
         self._failed_takeoffs = 0        # take-offs in a row that crashed before flying
@@ -161,6 +162,7 @@ class TeleopApp:
         from crazy_safegil.teleop.pilots import init_pygame
 
         init_pygame()
+        self._await_parameter_fetch()
         self.tel.start()
         self.cf.commander.send_setpoint(0, 0, 0, 0)          # release the firmware's thrust lock
         if not self.tel.wait_newer(None, 2.0):
@@ -187,6 +189,20 @@ class TeleopApp:
                             f"unconfirmed (a drone that hears nothing stops its motors by its own watchdog after "
                             f"2 s); {len(self.episodes)} episode(s) kept")
         return self.episodes
+
+    def _await_parameter_fetch(self) -> None:
+        """A simulator the app will reset: wait for cflib's first reading of every parameter. That
+        fetch is queued ahead of any write, and its answer for sim.reset would look like the answer
+        to the app's reset (see _drone_reset). A real drone has no sim.reset: no wait."""
+        toc = self.cf.param.toc.toc
+        if not self.pilot.autonomous or "sim" not in toc or "reset" not in toc["sim"]:
+            return
+        deadline = time.monotonic() + PARAM_FETCH_TIMEOUT_S
+        while not self.cf.param.is_updated:
+            if time.monotonic() > deadline:
+                raise LinkError(f"cflib did not finish reading the simulator's parameters within "
+                                f"{PARAM_FETCH_TIMEOUT_S:.0f} s: is the link up?")
+            time.sleep(0.005)
 
     def request_end(self, why: str) -> None:
         """End the session at the next step (the loop lands first); the first reason given is kept."""
@@ -488,21 +504,37 @@ class TeleopApp:
 
     def _drone_reset(self, obs) -> bool:
         """Between scripted episodes, put a simulated drone back at the start (a real one is carried);
-        True once done. Never blocks: the reset is requested, then RESET_SAMPLES new telemetry
-        samples (or RESET_TIMEOUT_S) are awaited over the next steps, so the reboot shows in the log."""
+        True once done. Never blocks: the reset is requested, then RESET_SAMPLES telemetry samples from
+        after the reboot are awaited over the next steps, so the reboot shows in the log.
+
+        The reboot's position in the log stream is exact: the drone answers the parameter write
+        after rebooting, and cflib delivers that answer on the thread that delivers the log samples,
+        in order. So a lockstep drone always runs the same RESET_SAMPLES stop setpoints between the
+        reboot and the take-off, however late cflib's parameter thread sends the write: the same
+        seed gives the same episode. The wall-clock deadline only covers an answer that never comes."""
         if self._reset_wait is None:
             toc = self.cf.param.toc.toc
             if "sim" not in toc or "reset" not in toc["sim"]:
                 return True
+            answered: dict[str, int] = {}
+
+            def on_answer(_name, _value):          # cflib's incoming thread, in order with the log data
+                answered.setdefault("samples", self.tel.counts["state"])
+
+            self.cf.param.add_update_callback(group="sim", name="reset", cb=on_answer)
             self.cf.param.set_value("sim.reset", 1)
-            self._reset_wait = (RESET_SAMPLES, time.perf_counter() + RESET_TIMEOUT_S, obs.get("timestamp_ms"))
+            timeout = self.cfg.lockstep_link_timeout_s if self.lockstep else RESET_TIMEOUT_S
+            self._reset_wait = (answered, on_answer, time.perf_counter() + timeout)
             return False
-        left, deadline, last_ts = self._reset_wait
-        ts = obs.get("timestamp_ms")
-        left -= ts != last_ts
-        if left > 0 and time.perf_counter() < deadline:
-            self._reset_wait = (left, deadline, ts)
+        answered, on_answer, deadline = self._reset_wait
+        since = answered.get("samples")
+        if since is not None and self.tel.counts["state"] - since >= RESET_SAMPLES:
+            pass
+        elif time.perf_counter() < deadline:
             return False
+        else:
+            log.warning("the simulator did not confirm sim.reset in time: flying on from where it is")
+        self.cf.param.remove_update_callback(group="sim", name="reset", cb=on_answer)
         self._reset_wait = None
         return True
 

@@ -223,3 +223,14 @@ def test_godunov_needs_a_separable_system():
     sysm.drift_skips_own_axis = False
     with pytest.raises(UserError, match="separable"):
         solve(sysm, grid, sets.Circle((0.0, 0.0), 0.5), [0.0], SolverSettings(dissipation="godunov", max_horizon=0.1))
+
+
+def test_monotone_running_minimum_leaves_a_converging_solve_where_it_was():
+    # SolverSettings.monotone keeps the running minimum of a level once it has settled: on a solve
+    # that converges anyway it may not move the answer (nor the horizon it stops at).
+    grid = Grid.make((-0.5, -1.5), (3.0, 1.5), (61, 61))
+    runs = [solve(make_system("double-integrator"), grid, sets.HalfPlane((1.0,), 0.0, (0,)), [0.0, 0.5],
+                  SolverSettings(scheme="weno3", tolerance=1e-4, monotone=m)) for m in (False, True)]
+    plain, mono = runs
+    assert mono.all_converged and mono.horizons == pytest.approx(plain.horizons)
+    assert (mono.values - plain.values).abs().max() < 1e-4

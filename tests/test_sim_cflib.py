@@ -269,6 +269,7 @@ def test_flying_into_a_cylinder_crashes_until_reset(sim_link):
                 break
         assert drone.fw.crashed and drone.fw.crash_code == 1
         hover(scf.cf, 1.0)            # knocked down: it falls, and setpoints do not lift it
+        rec.wait_for(1)               # cflib may still be delivering the connection's parameter answers
         deadline = time.monotonic() + 5
         while not rec.samples[-1][1]["supervisor.info"] & (1 << 7) and time.monotonic() < deadline:
             time.sleep(0.01)

@@ -242,3 +242,27 @@ def test_collisions_fast_path_n1_identical():
         single = np.concatenate([collisions(s[i:i + 1], sc, P.radius_m) for i in range(3000)])
         assert single.dtype == np.int8 and np.array_equal(batch, single)
         assert set(np.unique(batch)) >= ({0, 2, 3, 4} | ({1} if sc.cylinders else set()))
+
+
+def test_each_reboot_sets_the_drone_down_elsewhere_in_the_start_box():
+    from crazy_safegil.sim.firmware import Firmware
+
+    scene = load_scene("w22")
+
+    def starts(seed):
+        fw = Firmware(scene, seed=seed)
+        out = [tuple(fw.state_values[:2])]
+        for _ in range(4):
+            fw.reset(keep_time=True)
+            out.append(tuple(fw.state_values[:2]))
+        return out
+
+    a = starts(3)
+    assert a == starts(3)                               # the same session again
+    assert len(set(a)) == len(a)                        # every boot somewhere else
+    lo, hi = np.array(scene.start_lo_m), np.array(scene.start_hi_m)
+    assert all(((lo <= p) & (p <= hi)).all() for p in np.array(a))
+    fw = Firmware(scene, seed=3)
+    fw.reset(keep_time=True)
+    fw.reset(seed=3)                                    # a new seed is a new drone: its first boot
+    assert tuple(fw.state_values[:2]) == a[0]

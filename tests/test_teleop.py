@@ -84,6 +84,39 @@ def test_guided_runs_record_bounded_d_and_dmax_zero_injects_nothing(sim_link, tm
     # measurement, in the demo report); that the push aims at the obstacles is tested in test_guidance.
 
 
+def test_a_late_reset_write_changes_nothing_in_lockstep(sim_link, tmp_path, coarse_guidance):
+    """The same seeds give the same guided episodes, frame for frame, even when cflib's parameter
+    thread sends `sim.reset` late: the app counts the drone's samples from the reboot's answer."""
+    import threading
+
+    def flight(name, delay_s):
+        uri = lockstep(seed=4)
+        out = tmp_path / name
+        writer = DatasetWriter(out)
+        scf = connect(uri, cache_dir=None)
+        try:
+            set_value = scf.cf.param.set_value
+
+            def late(complete_name, value):
+                threading.Timer(delay_s, set_value, (complete_name, value)).start()
+            scf.cf.param.set_value = late
+            app = TeleopApp(scf.cf, FlyConfig(scene=load_scene("w22"), dmax=0.4, episodes=2, seed=4),
+                            ScriptedPilotDevice(load_scene("w22"), seed=4), writer, guidance_model(coarse_guidance),
+                            lockstep=True)
+            app.run()
+        finally:
+            writer.close()
+            scf.close_link()
+            sim_link.forget(uri)
+        t = store.read_frames(out)
+        return {c: store.column(t, c) for c in t.column_names if c != "loop.dt"}
+
+    prompt, late = flight("prompt", 0.0), flight("late", 0.15)
+    assert prompt.keys() == late.keys()
+    for name in prompt:
+        assert np.array_equal(prompt[name], late[name]), name
+
+
 class Timeline:
     """A gamepad flown through SDL's virtual joystick (tests/sdl_pad.py): at given steps the
     script plugs it, moves its sticks, presses its buttons or unplugs it."""

@@ -45,9 +45,11 @@ WEIGHTS_FILE = "value_net.pt"
 # no numerical dissipation, so V stays at l where the drone can hover (Lax-Friedrichs eroded it
 # ~0.2 m per second of horizon at these velocity spacings); WENO3 because ENO2's stencil switch
 # keeps ~1 cm oscillations alive in the narrow cylinder-wall gaps; "constant" makes the velocity
-# edge a state constraint (see problem.py). Compiled: the 4D solve is the slow part of a build.
+# edge a state constraint (see problem.py); monotone: WENO3 still keeps a limit cycle of ~3 mm at a few
+# kink cells of w23 at dbar 0.4-0.5, which the running minimum of a settled level ends (solver.py),
+# within 3.2 mm of the plain solve at 8 s. Compiled: the 4D solve is the slow part of a build.
 SOLVER = SolverSettings(scheme="weno3", dissipation="godunov", boundary="constant", tolerance=2e-3,
-                        max_horizon=20.0, compile=True)
+                        max_horizon=20.0, compile=True, monotone=True)
 
 
 def solve_grid(scene: Scene, cfg: problem.GuidanceConfig, settings: SolverSettings = SOLVER,

@@ -61,6 +61,13 @@ class SolverSettings:
     compile: bool = False            # torch.compile the RK stage (fast, cold compile ~ tens of s)
     fused: bool = True               # CPU, separable H: the fused C stage (fused.py; compile is then moot)
     threads: int | None = None       # CPU threads while solving; None: 1 below SMALL_CELLS cells, else torch's
+    # Once a level has settled (its change over a window below SETTLE x tolerance), keep its running
+    # minimum over the horizon (helperOC's "minVOverTime"). An avoid value with a fixed failure set can
+    # only fall as the horizon grows, so this changes nothing exact; it ends the limit cycle of a few
+    # millimetres that WENO's stencil switching sustains at a few kink cells, which otherwise never
+    # meets a millimetre tolerance (w23 at dbar 0.4-0.5: 18 of 230k cells). Not from the start: the
+    # early transient dips below the final value by centimetres and would be locked in.
+    monotone: bool = False
     dtype: str = "float32"
 
     def check(self) -> None:
@@ -84,6 +91,10 @@ class SolverSettings:
         if self.dtype not in ("float32", "float64"):
             raise UserError(f"dtype must be float32 or float64, got {self.dtype!r}")
 
+
+# SolverSettings.monotone: a level's running minimum is kept from the window its change falls below
+# this many tolerances on.
+SETTLE = 3.0
 
 # Below this many cells (levels x grid points) one CPU thread is faster: each
 # parallel op ends in a barrier, and on a busy machine a descheduled worker makes
@@ -346,6 +357,7 @@ def _solve(system, grid, failure, dbar, settings, device, progress) -> Solution:
     v = target.expand([k] + list(grid.shape)).clone()
     tau = [0.0] * k
     snap, snap_tau = v.clone(), [0.0] * k
+    settled_levels, settled = [False] * k, None
     converged = [False] * k
     changes = [math.inf] * k
     fixed = settings.horizon
@@ -367,6 +379,9 @@ def _solve(system, grid, failure, dbar, settings, device, progress) -> Solution:
             # The first stage ignores v0 (a = 0); pass another buffer so v0 and vs never
             # alias: torch.compile specialises on aliasing and would compile twice.
             vs = stage(snap if n_stage == 0 else v, vs, a, b, dt, target, xs, db, alphas)
+        if settled is not None:
+            # Every stage returns a new tensor: v is still the step's start.
+            vs = torch.where(settled, torch.minimum(vs, v), vs)
         v = vs
         for j in range(k):
             tau[j] += dts[j]
@@ -386,7 +401,11 @@ def _solve(system, grid, failure, dbar, settings, device, progress) -> Solution:
             changes[j] = c
             if c < settings.tolerance:
                 converged[j] = True
+            if settings.monotone and c < SETTLE * settings.tolerance:
+                settled_levels[j] = True
             snap_tau[j] = tau[j]
+        if settings.monotone and any(settled_levels):
+            settled = torch.tensor(settled_levels, device=device).reshape([k] + ones)
         snap.index_copy_(0, idx, v.index_select(0, idx))
         if progress is not None:
             progress(f"tau={max(tau):.2f}s steps={steps} max|dV|={max(changes):.2e} "
