@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -53,6 +54,7 @@ MAX_FAILED_TAKEOFFS = 3
 RESET_SAMPLES = 5            # telemetry samples to wait after a simulator reset (the reboot shows in the log)
 RESET_TIMEOUT_S = 1.0
 PARAM_FETCH_TIMEOUT_S = 10.0
+GIL_SWITCH_S = 0.0005
 Z_MIN_M, Z_MAX_M = 0.2, 1.5
 
 
@@ -169,14 +171,21 @@ class TeleopApp:
             self.tel.stop()
             raise LinkError("no telemetry from the Crazyflie within 2 s")
         failure: BaseException | None = None
-        with landing.end_requests(self.request_end):
-            try:
-                self._loop()
-            except BaseException as exc:  # noqa: BLE001 - whatever broke the loop, land first
-                failure = exc
-                self.ending = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "error"
-                log.error("the flight loop stopped (%s): landing", exc if str(exc) else type(exc).__name__)
-            failure = self._finish(failure)
+        # The recorder thread commits episodes in Python (teleop/recorder.py): hand the GIL back to
+        # the loop within 0.5 ms of its asking, not CPython's 5 ms.
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, GIL_SWITCH_S))
+        try:
+            with landing.end_requests(self.request_end):
+                try:
+                    self._loop()
+                except BaseException as exc:  # noqa: BLE001 - whatever broke the loop, land first
+                    failure = exc
+                    self.ending = "SIGINT" if isinstance(exc, KeyboardInterrupt) else "error"
+                    log.error("the flight loop stopped (%s): landing", exc if str(exc) else type(exc).__name__)
+                failure = self._finish(failure)
+        finally:
+            sys.setswitchinterval(switch)
         if failure is not None:
             raise failure
         if self.ending in ("SIGINT", "SIGTERM"):

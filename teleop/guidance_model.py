@@ -8,6 +8,7 @@ state. Non-finite input or network output gives zero disturbance and NaN value (
 """
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -29,6 +30,8 @@ class RuntimeValueModel:
         self._result = None
 
     def _evaluate(self, x, dbar):
+        if np.size(x) == 4 and np.size(dbar) == 1:
+            return self._evaluate_one(x, dbar)
         x = np.asarray(x, dtype=np.float32).reshape(-1, 4)
         b = np.broadcast_to(np.asarray(dbar, dtype=np.float32).reshape(-1), (x.shape[0],))
         key = (x.tobytes(), b.tobytes())
@@ -46,6 +49,29 @@ class RuntimeValueModel:
             self.runtime.invalid_inputs += int((~ok).sum())
             self.runtime.clamped_inputs += int((ok & ((x < self.runtime.lo) | (x > self.runtime.hi)).any(1)).sum())
             self._key, self._result = key, (d, v)
+        return self._result
+
+    def _evaluate_one(self, x, dbar):
+        """_evaluate of one state in Python floats (the 100 Hz loop: see GuidanceRuntime.disturbance_one)."""
+        rt = self.runtime
+        x32, b32 = np.asarray(x, dtype=np.float32).reshape(4), np.asarray(dbar, dtype=np.float32).reshape(1)
+        key = x32.tobytes() + b32.tobytes()        # bytes: a NaN state is the same state again
+        if key == self._key:
+            return self._result
+        state, b = x32.tolist(), b32.item()
+        d_roll = d_pitch = 0.0
+        v = math.nan
+        if all(math.isfinite(s) for s in (*state, b)):
+            d_roll, d_pitch, v = rt.disturbance_one(*state, b)
+            if not all(math.isfinite(s) for s in (d_roll, d_pitch, v)):
+                d_roll = d_pitch = 0.0
+                v = math.nan
+                rt.invalid_inputs += 1
+            rt.clamped_inputs += any(s < lo or s > hi for s, lo, hi in zip(state, rt.lo_list, rt.hi_list))
+        else:
+            rt.invalid_inputs += 1
+        self._key = key
+        self._result = (np.array([[d_roll, d_pitch]], dtype=np.float32), np.array([v], dtype=np.float32))
         return self._result
 
     def optimal_disturbance(self, x, dbar):

@@ -69,25 +69,47 @@ class CostToGo:
         glo, ghi = np.array(scene.goal_lo_m), np.array(scene.goal_hi_m)
         goal = (gx >= glo[0]) & (gx <= ghi[0]) & (gy >= glo[1]) & (gy <= ghi[1]) & ~blocked
         self.cost = cost_to_go(goal, blocked, penalty)
+        self._next = self._descent_moves()
+        self._tables: dict[int, np.ndarray] = {}
 
     def cell(self, xy) -> tuple[int, int]:
-        ij = np.clip(np.round((np.asarray(xy) - self.lo) / self.res).astype(int), 0, np.array(self.shape) - 1)
-        return int(ij[0]), int(ij[1])
+        # Python floats, not numpy: this runs twice per 100 Hz step (round() rounds half to even, as np.round).
+        i = min(max(int(round((float(xy[0]) - self.lo[0]) / self.res)), 0), self.shape[0] - 1)
+        j = min(max(int(round((float(xy[1]) - self.lo[1]) / self.res)), 0), self.shape[1] - 1)
+        return i, j
 
     def carrot(self, xy, distance_m: float) -> np.ndarray:
         """The point `distance_m` down the route from xy (steepest descent on the cost)."""
         i, j = self.cell(xy)
-        for _ in range(max(1, int(distance_m / self.res))):
-            best = (self.cost[i, j], i, j)
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    a, b = i + di, j + dj
-                    if 0 <= a < self.shape[0] and 0 <= b < self.shape[1] and self.cost[a, b] < best[0]:
-                        best = (self.cost[a, b], a, b)
-            if (best[1], best[2]) == (i, j):
-                break
-            i, j = best[1], best[2]
-        return self.lo + self.res * np.array([i, j], dtype=float)
+        k = int(self._carrot_cells(max(1, int(distance_m / self.res)))[i * self.shape[1] + j])
+        return self.lo + self.res * np.array(divmod(k, self.shape[1]), dtype=float)
+
+    def _carrot_cells(self, steps: int) -> np.ndarray:
+        """Per cell (flat index), the cell `steps` steepest-descent moves on: the walk done once for
+        the whole arena, so the pilot's step is a table lookup."""
+        if steps not in self._tables:
+            cells = np.arange(self.cost.size)
+            for _ in range(steps):
+                cells = self._next[cells]
+            self._tables[steps] = cells
+        return self._tables[steps]
+
+    def _descent_moves(self) -> np.ndarray:
+        """The neighbour each cell moves to: the first strictly cheaper of its 8 neighbours in
+        (-1, -1) .. (1, 1) order that beats all before it, itself at a minimum."""
+        ni, nj = self.shape
+        padded = np.full((ni + 2, nj + 2), np.inf)
+        padded[1:-1, 1:-1] = self.cost
+        best = self.cost.copy()
+        target = np.arange(self.cost.size).reshape(ni, nj)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                c = padded[1 + di:1 + di + ni, 1 + dj:1 + dj + nj]
+                better = c < best
+                best = np.where(better, c, best)
+                shifted = np.arange(self.cost.size).reshape(ni, nj) + di * nj + dj
+                target = np.where(better, shifted, target)
+        return target.reshape(-1)
 
 
 class ScriptedPilot:
@@ -144,4 +166,4 @@ class ScriptedPilot:
         pitch = s.gain_deg_per_m_s * (v_des[0] - vx) + noise[0]
         roll = -s.gain_deg_per_m_s * (v_des[1] - vy) + noise[1]
         m = s.max_tilt_deg
-        return float(np.clip(roll, -m, m)), float(np.clip(pitch, -m, m))
+        return min(max(float(roll), -m), m), min(max(float(pitch), -m), m)

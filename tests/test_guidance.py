@@ -74,6 +74,24 @@ def test_nan_state_gives_zero_disturbance_and_is_counted(coarse_guidance):
     assert rt.invalid_inputs == 3
 
 
+def test_the_loops_one_state_path_is_the_batch_path(coarse_guidance):
+    # The teleop loop asks for one state at a time through Python floats (RuntimeValueModel's
+    # one-state path): the same d* and V, bit for bit, as the batched arrays; the same counts.
+    from crazy_safegil.teleop.guidance_model import RuntimeValueModel
+
+    one, batch = (RuntimeValueModel(GuidanceRuntime(coarse_guidance)) for _ in range(2))
+    rng = np.random.default_rng(5)
+    states = rng.uniform([-2, -3, -3, -3], [7, 3, 3, 3], (400, 4)).astype(np.float32)
+    states[::50, 1] = np.nan
+    dbar = rng.uniform(0.0, 0.5, 400).astype(np.float32)
+    d_batch, v_batch = batch.optimal_disturbance(states, dbar), batch.value(states, dbar)
+    for k in range(400):
+        d, v = one.optimal_disturbance(states[k], dbar[k:k + 1]), one.value(states[k], dbar[k:k + 1])
+        assert np.array_equal(d[0], d_batch[k]) and np.array_equal(v, v_batch[k:k + 1], equal_nan=True), k
+    assert (one.runtime.invalid_inputs, one.runtime.clamped_inputs) == \
+        (batch.runtime.invalid_inputs, batch.runtime.clamped_inputs) and one.runtime.invalid_inputs == 8
+
+
 def test_model_of_another_scene_refuses_to_load(coarse_guidance):
     with pytest.raises(GuidanceError, match="built for scene 'w22'"):
         GuidanceRuntime(coarse_guidance, load_scene("w11"))

@@ -116,14 +116,13 @@ class SafeGILSource:
 
     def sample(self, x, action, rng):
         dbar = rng.uniform(0.0, self.dmax, size=x.shape[0])
-        d = to_numpy(self.model.optimal_disturbance(x.astype(np.float32), dbar.astype(np.float32)))
-        d = d.reshape(x.shape[0], -1)
+        x32, dbar32 = x.astype(np.float32), dbar.astype(np.float32)
+        d = to_numpy(self.model.optimal_disturbance(x32, dbar32)).reshape(x.shape[0], -1)
         # |d| <= dbar * d_scale holds for the bang-bang d*; clip anyway so a network
         # model that overshoots can never inject more than the stated bound.
-        scale = np.ones(d.shape[1]) if self.d_scale is None else np.broadcast_to(self.d_scale, (d.shape[1],))
-        bound = dbar[:, None] * scale[None, :]
-        d = np.clip(d, -bound, bound)
-        v = to_numpy(self.model.value(x.astype(np.float32), dbar.astype(np.float32))).reshape(-1)
+        bound = dbar[:, None] if self.d_scale is None else dbar[:, None] * self.d_scale
+        d = np.minimum(np.maximum(d, -bound), bound)
+        v = to_numpy(self.model.value(x32, dbar32)).reshape(-1)
         return d, dbar, v
 
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute  # noqa: F401 - else pyarrow imports it inside the first episode's commit: 80 ms
 import pyarrow.parquet as pq
 
 from crazy_safegil import __version__
@@ -214,10 +215,13 @@ class DatasetWriter:
 
 
 def _jsonable(v):
+    # Tuples, not lists: a tuple of floats (and then the frame's dict) leaves the garbage collector's
+    # care, so an episode of frames held until its commit does not make every collection longer (the
+    # teleop loop shares the interpreter).
     if isinstance(v, np.ndarray):
-        return [float(x) for x in v.reshape(-1)]
+        return tuple(v.reshape(-1).astype(np.float64).tolist())
     if isinstance(v, (list, tuple)):
-        return [float(x) for x in v]
+        return tuple(float(x) for x in v)
     if isinstance(v, (np.bool_, bool)):
         return bool(v)
     if isinstance(v, (np.integer,)):

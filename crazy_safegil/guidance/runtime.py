@@ -140,6 +140,7 @@ class GuidanceRuntime:
         self.g = float(cfg["gravity_m_s2"])
         self.lo = np.array(self.meta["lo"][:4], dtype=np.float32)
         self.hi = np.array(self.meta["hi"][:4], dtype=np.float32)
+        self.lo_list, self.hi_list = self.lo.tolist(), self.hi.tolist()     # for the one-state path
         self._one = np.zeros((1, 5), dtype=np.float32)
         self._four = np.zeros((4, 5), dtype=np.float32)
         self.invalid_inputs = 0
@@ -178,6 +179,22 @@ class GuidanceRuntime:
         push = push_gradient(g)
         d_roll, d_pitch = frames.lean_towards(-np.sign(push[:, 0]), -np.sign(push[:, 1]), b * self.d_scale_deg)
         return np.stack([d_roll, d_pitch], 1), v
+
+    def disturbance_one(self, x: float, y: float, vx: float, vy: float, dbar: float) -> tuple[float, float, float]:
+        """disturbance_batch for one finite state, in Python floats: (d_roll deg, d_pitch deg, V m).
+        The 100 Hz loop's path: numpy's per-call cost on [1, n] arrays is several times the
+        network's 35 us."""
+        one = self._one
+        for i, (val, lo, hi) in enumerate(zip((x, y, vx, vy), self.lo_list, self.hi_list)):
+            one[0, i] = min(max(val, lo), hi)
+        b = min(max(dbar, 0.0), self.dbar_max)
+        one[0, 4] = b
+        v, g = self.session.run(None, {"inputs": one})
+        g = g[0].tolist()
+        mag = float(np.float32(b)) * self.d_scale_deg
+        d_roll, d_pitch = frames.lean_towards(-_sign(g[2] + 0.5 * LOOKAHEAD_S * g[0]),
+                                              -_sign(g[3] + 0.5 * LOOKAHEAD_S * g[1]), mag)
+        return d_roll, d_pitch, float(v[0])
 
     # ------------------------------------------------------------------ one query (the 100 Hz loop)
     def query(self, state, dbar: float, command_deg=(0.0, 0.0)) -> GuidanceOutput:
