@@ -537,11 +537,9 @@ class TeleopApp:
             return False
         answered, on_answer, deadline = self._reset_wait
         since = answered.get("samples")
-        if since is not None and self.tel.counts["state"] - since >= RESET_SAMPLES:
-            pass
-        elif time.perf_counter() < deadline:
-            return False
-        else:
+        if since is None or self.tel.counts["state"] - since < RESET_SAMPLES:
+            if time.perf_counter() < deadline:
+                return False
             log.warning("the simulator did not confirm sim.reset in time: flying on from where it is")
         self.cf.param.remove_update_callback(group="sim", name="reset", cb=on_answer)
         self._reset_wait = None

@@ -1,0 +1,40 @@
+"""The scripted pilot's route knowledge: the per-cell carrot table is the steepest-descent walk."""
+from __future__ import annotations
+
+import numpy as np
+
+from crazy_safegil.course.body import DRONE_RADIUS_M
+from crazy_safegil.course.scene import load_scene
+from crazy_safegil.teleop.scripted import CostToGo, PilotStyle
+
+
+def walk(route: CostToGo, xy, steps: int) -> tuple[int, int]:
+    """The walk the table stands for, step by step: to the first strictly cheaper neighbour that
+    beats all before it in (-1, -1) .. (1, 1) order; stop at a minimum."""
+    i, j = route.cell(xy)
+    for _ in range(steps):
+        best = (route.cost[i, j], i, j)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                a, b = i + di, j + dj
+                if 0 <= a < route.shape[0] and 0 <= b < route.shape[1] and route.cost[a, b] < best[0]:
+                    best = (route.cost[a, b], a, b)
+        if best[1:] == (i, j):
+            break
+        i, j = best[1], best[2]
+    return i, j
+
+
+def test_carrot_table_is_the_steepest_descent_walk():
+    rng = np.random.default_rng(0)
+    for name in ("w22", "w23"):
+        scene = load_scene(name)
+        route = CostToGo(scene, PilotStyle(), DRONE_RADIUS_M)
+        lo, hi = np.array(scene.arena_lo_m) - 0.2, np.array(scene.arena_hi_m) + 0.2   # outside too: clamped
+        for xy in lo + (hi - lo) * rng.random((500, 2)):
+            for distance in (0.05, 0.4, 1.0):
+                i, j = walk(route, xy, max(1, int(distance / route.res)))
+                assert np.array_equal(route.carrot(xy, distance), route.lo + route.res * np.array([i, j], float))
+    # Inside a blocked cylinder the cost is infinite everywhere around: the walk stays put.
+    c = scene.cylinders[0]
+    assert np.allclose(route.carrot((c.x_m, c.y_m), 0.4), route.lo + route.res * np.array(route.cell((c.x_m, c.y_m))))
