@@ -3,7 +3,7 @@
 Run: .venv/bin/python tools/demo_repro.py [--tiny] [--keep DIR]
 
 Compares, stage by stage, the guidance models (value_net.onnx bytes), the collected datasets
-(every frame column), the trained policies (weights), the exported C (policy.c) and results.json's
+(every frame column), the trained policies (weights), the exported C (every file of each export) and results.json's
 "runs". Prints one line per stage: identical, or what differs. Exit status 1 when anything differs.
 """
 from __future__ import annotations
@@ -38,8 +38,10 @@ def stage_digests(cache: Path) -> dict:
         out[f"collect/{d.name}"] = h.hexdigest()[:16]
     for p in sorted(cache.glob("train/*/model.pt")):
         out[f"train/{p.parent.name}"] = digest(p)
-    for p in sorted(cache.glob("export/*/policy.c")):
-        out[f"export/{p.parent.name}"] = digest(p)
+    for d in sorted(p for p in cache.glob("export/*") if p.is_dir()):
+        # every file: policy.c is the same code for every policy, the weights are in policy_weights.c
+        files = "".join(digest(p) for p in sorted(d.iterdir()))
+        out[f"export/{d.name}"] = hashlib.sha256(files.encode()).hexdigest()[:16]
     return out
 
 
