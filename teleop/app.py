@@ -24,6 +24,7 @@ the drone: every command is checked before it is sent.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import sys
@@ -175,6 +176,9 @@ class TeleopApp:
         # the loop within 0.5 ms of its asking, not CPython's 5 ms.
         switch = sys.getswitchinterval()
         sys.setswitchinterval(min(switch, GIL_SWITCH_S))
+        # Everything imported and built so far (torch, onnxruntime, cflib: ~180k objects) out of the
+        # collector's sight: a full collection over them takes 100-150 ms, a stalled loop.
+        gc.freeze()
         try:
             with landing.end_requests(self.request_end):
                 try:
@@ -185,6 +189,7 @@ class TeleopApp:
                     log.error("the flight loop stopped (%s): landing", exc if str(exc) else type(exc).__name__)
                 failure = self._finish(failure)
         finally:
+            gc.unfreeze()
             sys.setswitchinterval(switch)
         if failure is not None:
             raise failure
