@@ -11,7 +11,9 @@ UNSEEN = ("w23", "w22c")
 @dataclass(frozen=True)
 class DemoConfig:
     demos: tuple[int, ...] = (2, 4, 8)        # demonstrations per training scene (the largest is collected)
-    seeds: int = 3                             # policy training seeds
+    # Policy training seeds: one seed's collision rate in a cell has a standard deviation of up to
+    # 33 points, so 3 seeds could not carry the table; 10 bring its standard error to <= 10 points.
+    seeds: int = 10
     trials: int = 40                           # evaluation flights per scene and policy
     dmax: float = 0.3                          # the published flights: dbar ~ 0.3 U(0, 1)
     epochs: int = 30
@@ -36,8 +38,8 @@ class DemoConfig:
 
     @staticmethod
     def full() -> "DemoConfig":
-        """Paper-sized: up to 16 demonstrations per scene, 5 seeds, 100 flights per cell."""
-        return DemoConfig(demos=(2, 4, 8, 16), seeds=5, trials=100, guidance_cell_m=0.15, guidance_v_points=17,
+        """Paper-sized: up to 16 demonstrations per scene, 10 seeds, 100 flights per cell."""
+        return DemoConfig(demos=(2, 4, 8, 16), seeds=10, trials=100, guidance_cell_m=0.15, guidance_v_points=17,
                           guidance_samples=200_000, guidance_epochs=30)
 
     @staticmethod
