@@ -145,7 +145,7 @@ class TeleopApp:
         self._t_state = 0.0
         self._ep = None              # the open episode: dict of counters
         self._last_ts = None
-        self._low_batt_since = None
+        self._low_batt_s = 0.0           # how long the battery has read low (s of loop periods)
         self.ending: str | None = None   # why the session ends early: quit, low_battery,
         #                   link_lost, takeoff_failed, error, SIGINT, SIGTERM (None: it ran its episodes)
         self._pending_open = False
@@ -476,18 +476,17 @@ class TeleopApp:
         return math.inf if s is None else time.perf_counter() - s.received_s
 
     def _watch_battery(self, obs) -> None:
+        # Counted in loop periods, not the wall clock: against a lockstep simulator the drone's time
+        # is the loop's, whatever the machine's speed.
         vbat = obs.get("pm.vbat")
-        if vbat is None or not math.isfinite(vbat) or self.state != State.FLYING:
-            self._low_batt_since = None
+        if vbat is None or not math.isfinite(vbat) or self.state != State.FLYING or vbat >= self.cfg.low_battery_v:
+            self._low_batt_s = 0.0
             return
-        if vbat < self.cfg.low_battery_v:
-            self._low_batt_since = self._low_batt_since or time.monotonic()
-            if time.monotonic() - self._low_batt_since >= self.cfg.low_battery_s:
-                log.warning("low battery (%.2f V): landing", vbat)
-                self._close_episode("low_battery")
-                self.request_end("low_battery")
-        else:
-            self._low_batt_since = None
+        self._low_batt_s += PERIOD_S
+        if self._low_batt_s >= self.cfg.low_battery_s:
+            log.warning("low battery (%.2f V): landing", vbat)
+            self._close_episode("low_battery")
+            self.request_end("low_battery")
 
     def _set_state(self, state: str) -> None:
         self.state = state
