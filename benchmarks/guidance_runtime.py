@@ -1,5 +1,6 @@
 """Guidance model figures: single-query latency (goal p50 <= 50 us, p99 <= 200 us), batched
-throughput, model size and FLOPs, and the grid solve time of each scene (goal <= 5 min each).
+throughput, model size and FLOPs, and the grid solve of each scene: time and convergence (issue 17's
+goal: converged within 60 s on 2 cores).
 
 Run: .venv/bin/python benchmarks/guidance_runtime.py [--scenes w11,w22,w23,w22c] [--no-solve]
 The models are the default `safegil guidance build` ones, cached in cache/guidance/ (built when
@@ -67,8 +68,11 @@ def main() -> None:
         p50, p99 = latency_us(rt)
         rt_search = GuidanceRuntime(directory, scene, mode="search")
         s50, s99 = latency_us(rt_search, 5000)
+        g = meta["grid"]
         line = (f"{name}: grid {meta['grid_shape']} x {len(meta['dbar_levels'])} dbar levels, solve "
-                f"{meta['timings_s']['grid_solve']:.0f} s at build, distil {meta['timings_s']['distill']:.0f} s; "
+                f"{meta['timings_s']['grid_solve']:.0f} s at build (converged {g['converged']}, max|dV| "
+                f"{1000 * g['max_change']:.1f} mm at T = {g['horizon_s']:.1f} s), distil "
+                f"{meta['timings_s']['distill']:.0f} s; "
                 f"net {'x'.join(map(str, hidden))} tanh: {params} parameters ({4 * params / 1024:.1f} KiB float32), "
                 f"{2 * macs} FLOPs per V (x2 with the gradient), ONNX file "
                 f"{(directory / 'value_net.onnx').stat().st_size / 1024:.1f} KiB; "
@@ -76,8 +80,10 @@ def main() -> None:
                 f"batched {throughput(rt) / 1e6:.2f} M states/s")
         if args.resolve:
             t = time.perf_counter()
-            build.solve_grid(scene, build.problem.GuidanceConfig())
-            line += f"; solve again {time.perf_counter() - t:.0f} s"
+            vf = build.solve_grid(scene, build.problem.GuidanceConfig())
+            line += (f"; solve again (`guidance build` defaults, grid {list(vf.grid.shape)}) "
+                     f"{time.perf_counter() - t:.0f} s, converged {vf.meta['converged']}, max|dV| "
+                     f"{1000 * vf.meta['max_change']:.1f} mm")
         print(line, flush=True)
 
 
