@@ -127,7 +127,7 @@ class Firmware:
         if seed is not None:
             self.seed, self.boot = seed, 0
         else:
-            self.boot = getattr(self, "boot", -1) + 1
+            self.boot += 1
         rng = np.random.default_rng(self.seed if self.boot == 0 else (self.seed, self.boot))
         self._rng = rng
         lo, hi = np.asarray(self.scene.start_lo_m), np.asarray(self.scene.start_hi_m)

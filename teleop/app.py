@@ -208,8 +208,7 @@ class TeleopApp:
         """A simulator the app will reset: wait for cflib's first reading of every parameter. That
         fetch is queued ahead of any write, and its answer for sim.reset would look like the answer
         to the app's reset (see _drone_reset). A real drone has no sim.reset: no wait."""
-        toc = self.cf.param.toc.toc
-        if not self.pilot.autonomous or "sim" not in toc or "reset" not in toc["sim"]:
+        if not self.pilot.autonomous or not self._has_sim_reset():
             return
         deadline = time.monotonic() + PARAM_FETCH_TIMEOUT_S
         while not self.cf.param.is_updated:
@@ -515,6 +514,10 @@ class TeleopApp:
                 self._close_episode("timeout")
                 self._begin_landing("timeout")
 
+    def _has_sim_reset(self) -> bool:
+        toc = self.cf.param.toc.toc
+        return "sim" in toc and "reset" in toc["sim"]
+
     def _drone_reset(self, obs) -> bool:
         """Between scripted episodes, put a simulated drone back at the start (a real one is carried);
         True once done. Never blocks: the reset is requested, then RESET_SAMPLES telemetry samples from
@@ -526,8 +529,7 @@ class TeleopApp:
         reboot and the take-off, however late cflib's parameter thread sends the write: the same
         seed gives the same episode. The wall-clock deadline only covers an answer that never comes."""
         if self._reset_wait is None:
-            toc = self.cf.param.toc.toc
-            if "sim" not in toc or "reset" not in toc["sim"]:
+            if not self._has_sim_reset():
                 return True
             answered: dict[str, int] = {}
 

@@ -101,14 +101,14 @@ class CostToGo:
         padded = np.full((ni + 2, nj + 2), np.inf)
         padded[1:-1, 1:-1] = self.cost
         best = self.cost.copy()
-        target = np.arange(self.cost.size).reshape(ni, nj)
+        index = np.arange(self.cost.size).reshape(ni, nj)
+        target = index
         for di in (-1, 0, 1):
             for dj in (-1, 0, 1):
                 c = padded[1 + di:1 + di + ni, 1 + dj:1 + dj + nj]
                 better = c < best
                 best = np.where(better, c, best)
-                shifted = np.arange(self.cost.size).reshape(ni, nj) + di * nj + dj
-                target = np.where(better, shifted, target)
+                target = np.where(better, index + di * nj + dj, target)
         return target.reshape(-1)
 
 

@@ -191,9 +191,9 @@ class GuidanceRuntime:
         one[0, 4] = b
         v, g = self.session.run(None, {"inputs": one})
         g = g[0].tolist()
-        mag = float(np.float32(b)) * self.d_scale_deg
+        # push_gradient's rule, in floats
         d_roll, d_pitch = frames.lean_towards(-_sign(g[2] + 0.5 * LOOKAHEAD_S * g[0]),
-                                              -_sign(g[3] + 0.5 * LOOKAHEAD_S * g[1]), mag)
+                                              -_sign(g[3] + 0.5 * LOOKAHEAD_S * g[1]), b * self.d_scale_deg)
         return d_roll, d_pitch, float(v[0])
 
     # ------------------------------------------------------------------ one query (the 100 Hz loop)
@@ -211,14 +211,12 @@ class GuidanceRuntime:
         self.clamped_inputs += clamped
         b = min(max(float(dbar), 0.0), self.dbar_max)
         mag = b * self.d_scale_deg
+        if self.mode == "gradient" or mag == 0.0:
+            d_roll, d_pitch, v = self.disturbance_one(x, y, vx, vy, b)
+            return GuidanceOutput(d_roll, d_pitch, v, b, clamped, True)
         one = self._one
         one[0, :4] = xs
         one[0, 4] = b
-        if self.mode == "gradient" or mag == 0.0:
-            v, g = self.evaluate(one)
-            push = push_gradient(g)
-            d_roll, d_pitch = frames.lean_towards(-_sign(push[0, 0]), -_sign(push[0, 1]), mag)
-            return GuidanceOutput(d_roll, d_pitch, float(v[0]), b, clamped, True)
         v0, _ = self.evaluate(one)
         v4, _ = self.evaluate(lookahead_inputs(xs, b, mag, command_deg, self.g, out=self._four))
         best = int(np.argmin(v4))
