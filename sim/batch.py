@@ -24,14 +24,34 @@ from .sensors import FlowDeckEstimator, Schedule, SensorNoise, tof_row_mm, zrang
 CONTROL_DT_S = 0.01
 
 
+class RepeatedNoise:
+    """The sensor noise of `copies` copies of one batch: each draw is made for the first n / copies
+    drones and repeated, so drone i of every copy sees the noise drone i sees in a batch of its own.
+    (A Generator stand-in for the draws the sensors make: standard_normal of a shape [n, ...].)"""
+
+    def __init__(self, rng: np.random.Generator, copies: int):
+        self.rng, self.copies = rng, int(copies)
+
+    def standard_normal(self, shape) -> np.ndarray:
+        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        one = self.rng.standard_normal((shape[0] // self.copies, *shape[1:]))
+        return np.tile(one, (self.copies,) + (1,) * (len(shape) - 1))
+
+
 class BatchSim:
-    """N simulated Crazyflies flying zdistance-style setpoints (roll, pitch, yaw rate, height)."""
+    """N simulated Crazyflies flying zdistance-style setpoints (roll, pitch, yaw rate, height).
+
+    copies = P > 1: the N drones are P copies of a batch of N / P, drone i of each copy with the
+    sensor noise of drone i of a BatchSim(n=N / P, seed) of its own, so P policies fly the same
+    trials in one batch (the drones do not interact; a step costs far less than P steps)."""
 
     def __init__(self, scene: Scene, n: int, params: DroneParams = DroneParams(),
                  gains: HeightHoldGains = HeightHoldGains(), noise: SensorNoise = SensorNoise.none(),
-                 seed: int = 0, physics_dt_s: float = 0.002):
+                 seed: int = 0, physics_dt_s: float = 0.002, copies: int = 1):
         if int(n) < 1:
             raise SimError(f"BatchSim needs n >= 1 drones, got {n}")
+        if int(copies) < 1 or int(n) % int(copies):
+            raise SimError(f"BatchSim: copies {copies} must be >= 1 and divide n = {n}")
         sub = CONTROL_DT_S / physics_dt_s
         if physics_dt_s <= 0 or abs(sub - round(sub)) > 1e-9:
             raise SimError(f"physics_dt_s {physics_dt_s} must divide the 0.01 s control period (e.g. 0.002 or 0.001)")
@@ -43,9 +63,12 @@ class BatchSim:
         self.seed = seed
         self.physics_dt_s = float(physics_dt_s)
         self.substeps = int(round(sub))
+        self.copies = int(copies)
         est_ss, tof_ss = np.random.SeedSequence(seed).spawn(2)
-        self._tof_rng = np.random.default_rng(tof_ss)
-        self.estimator = FlowDeckEstimator(self.n, noise, np.random.default_rng(est_ss))
+        est_rng, self._tof_rng = np.random.default_rng(est_ss), np.random.default_rng(tof_ss)
+        if self.copies > 1:
+            est_rng, self._tof_rng = RepeatedNoise(est_rng, self.copies), RepeatedNoise(self._tof_rng, self.copies)
+        self.estimator = FlowDeckEstimator(self.n, noise, est_rng)
         c = scene.start_center_m
         self.reset(np.tile(np.array(c, dtype=np.float64), (self.n, 1)))
 

@@ -69,7 +69,8 @@ class FlowDeckEstimator:
     def __init__(self, n: int, noise: SensorNoise = SensorNoise(), rng: np.random.Generator | int | None = 0):
         self.n = int(n)
         self.noise = noise
-        self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        # a Generator, or anything that draws like one (batch.RepeatedNoise)
+        self.rng = np.random.default_rng(rng) if rng is None or isinstance(rng, (int, np.integer)) else rng
         self.drift_m = np.zeros((self.n, 2))
 
     def reset(self) -> None:

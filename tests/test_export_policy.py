@@ -15,13 +15,13 @@ from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset.observation import DEFAULT_FEATURES
 from crazy_safegil.export import ExportError
 from crazy_safegil.export.cross import cost, cross_compile, layers_of
-from crazy_safegil.export.evaluate import fly_batch
+from crazy_safegil.export.evaluate import fly_batch, fly_batch_many
 from crazy_safegil.export.fold import fold
 from crazy_safegil.export.host import CPolicy
 from crazy_safegil.export.onboard import OnboardPolicyApp, TorchPolicyApp, attach
 from crazy_safegil.export.writer import export_model, export_run, onnx_outputs, sample_inputs
 from crazy_safegil.sim.firmware import Firmware
-from crazy_safegil.sim.onboard import AppInputs
+from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp
 from crazy_safegil.train import policy as P
 
 
@@ -116,6 +116,41 @@ def test_c_policy_flies_where_the_torch_policy_does(run, cpolicy):
     np.testing.assert_allclose(rc.closest_m[safe], rt.closest_m[safe], atol=0.05)
     s = rc.summary()
     assert set(s) >= {"collision_rate", "goal_rate", "closest_approach_m"} and rc.fallbacks == 0
+
+
+class _Steer(OnboardApp):
+    """Pitch forward at a fixed roll; NaN every 7th step (a fallback) when asked to."""
+
+    def __init__(self, roll_deg, nan=False):
+        self.roll_deg, self.nan, self.k = roll_deg, nan, 0
+
+    def step(self, inputs):
+        self.k += 1
+        roll = np.full(len(inputs.state), float("nan") if self.nan and self.k % 7 == 0 else self.roll_deg)
+        return AppCommand(roll, np.full(len(roll), 6.0), 0.5, np.isfinite(roll))
+
+
+class _Radio(OnboardApp):
+    def step(self, inputs):
+        return None
+
+
+def test_policies_flown_side_by_side_fly_as_each_alone(cpolicy):
+    """fly_batch_many (the demo's evaluation: P policies in one batch) gives every policy the
+    flights fly_batch gives it alone, to the bit: starts, sensor noise (BatchSim copies),
+    outcomes, closest approach, end times, fallbacks and trajectories."""
+    scene = load_scene("w22")
+    z = scene.flight_height_m
+    apps = lambda: [OnboardPolicyApp(cpolicy, z), _Steer(8.0), _Radio(), _Steer(-3.0, nan=True)]  # noqa: E731
+    many = fly_batch_many(apps(), scene, 5, seed_base=77, max_time_s=6.0, keep_xy=True)
+    alone = [fly_batch(a, scene, 5, seed_base=77, max_time_s=6.0, keep_xy=True) for a in apps()]
+    assert {o for r in alone for o in r.outcome} >= {"crash", "timeout"}
+    assert alone[3].fallbacks > 0 and len({len(r.xy) for r in alone}) > 1
+    for m, a in zip(many, alone):
+        assert (m.outcome, m.crash_kind, m.fallbacks) == (a.outcome, a.crash_kind, a.fallbacks)
+        np.testing.assert_array_equal(m.closest_m, a.closest_m)
+        np.testing.assert_array_equal(m.time_s, a.time_s)
+        np.testing.assert_array_equal(m.xy, a.xy)
 
 
 def test_onboard_app_flies_the_simulated_firmware_and_falls_back(exported, cpolicy, sim_link):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -28,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="first seed of the evaluation starts (default 10000); another base flies starts never seen")
     p.add_argument("--pilot-seed-base", type=int, default=None, metavar="N",
                    help="seed of the scripted pilot's demonstrations (default 0)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes that train and fly the policies (default: one per CPU); "
+                        "the results do not depend on it")
     p.add_argument("--features", default=None, help="policy inputs, as `safegil train --features` (e.g. x,y,vx,vy,tof)")
     p.set_defaults(func=run_demo)
 
@@ -61,9 +65,12 @@ def run_demo(args) -> int:
         cfg = replace(cfg, dmax=check_dmax(args.dmax, GuidanceConfig().dbar_levels()))
     if cfg.trials < 1 or cfg.seeds < 1:
         raise UserError("--trials and --seeds must be at least 1")
+    jobs = len(os.sched_getaffinity(0)) if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise UserError(f"--jobs must be at least 1, got {jobs}")
     t0 = time.perf_counter()
     out = Path(args.out)
-    res = run(cfg, out, Path(args.cache))
+    res = run(cfg, out, Path(args.cache), jobs=jobs)
     print("collision rate:")
     print(table_markdown(res))
     print("goal rate:")

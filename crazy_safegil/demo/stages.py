@@ -17,6 +17,12 @@ from crazy_safegil import __version__
 from crazy_safegil.demo import report
 from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig, DemoResult
 from crazy_safegil.files import atomic_write_bytes
+from crazy_safegil.study.backends import map_pool
+
+# Policies flown side by side in one evaluation batch: one simulator step for all their drones
+# pays numpy's per-call overhead once instead of once per policy. More per batch would only
+# lengthen the tasks the pool shares out (a course's cells would no longer split over 2 cores).
+BATCH_POLICIES = 40
 
 
 def _key(*parts) -> str:
@@ -153,35 +159,58 @@ class FilteredApp:
         return AppCommand(u[:, 0], frames.wire_pitch(u[:, 1]), z, valid)
 
 
-def evaluate(c_dir: Path, scene_name: str, cfg: DemoConfig, cache: Path, filter_guidance: Path | None = None,
-             keep_xy: bool = False) -> dict:
+def _eval_path(c_dir: Path, scene_name: str, cfg: DemoConfig, cache: Path, filter_guidance: Path | None,
+               keep_xy: bool) -> Path:
+    key = _key("eval", __version__, c_dir.name, scene_name, cfg.trials, cfg.eval_seed_base, cfg.max_time_s,
+               filter_guidance.name if filter_guidance else None, cfg.filter_margin_m, cfg.filter_angle_deg, keep_xy,
+               "lag-filter")
+    return cache / "eval" / f"{key}.json"
+
+
+def _attitude_filter(filter_guidance: Path, scene, cfg: DemoConfig):
     from crazy_safegil.collect.filter import AttitudeLagFilter
-    from crazy_safegil.course.scene import load_scene
-    from crazy_safegil.export.evaluate import fly_batch
-    from crazy_safegil.export.onboard import OnboardPolicyApp
     from crazy_safegil.guidance import problem
     from crazy_safegil.guidance.runtime import load_meta
     from crazy_safegil.teleop.session import guidance_model
 
-    key = _key("eval", __version__, c_dir.name, scene_name, cfg.trials, cfg.eval_seed_base, cfg.max_time_s,
-               filter_guidance.name if filter_guidance else None, cfg.filter_margin_m, cfg.filter_angle_deg, keep_xy,
-               "lag-filter")
-    path = cache / "eval" / f"{key}.json"
-    cached = _cached_json(path)
-    if cached is not None:
-        return cached
+    model = guidance_model(filter_guidance, scene, cfg.filter_angle_deg)
+    gcfg = problem.GuidanceConfig(**load_meta(filter_guidance)["config"])
+    return AttitudeLagFilter(model, problem.clearance_fn(scene, gcfg), cfg.filter_margin_m)
+
+
+def evaluate(scene_name: str, policies: list, cfg: DemoConfig, cache: Path) -> list[dict]:
+    """The on-board evaluation of each policy (c_dir, filter_guidance or None, keep_xy) on one course:
+    cfg.trials flights from the same starts. Those not cached fly side by side in one batch
+    (export.evaluate.fly_batch_many: each gets the flights it would get alone); the filtered ones
+    under one filter, which decides for each drone on its own state and command."""
+    from crazy_safegil.course.scene import load_scene
+    from crazy_safegil.export.evaluate import SideBySide, fly_batch_many
+    from crazy_safegil.export.onboard import OnboardPolicyApp
+
+    paths = [_eval_path(c, scene_name, cfg, cache, f, keep) for c, f, keep in policies]
+    found = [_cached_json(p) for p in paths]
+    todo = [i for i, r in enumerate(found) if r is None]
+    if not todo:
+        return found
     scene = load_scene(scene_name)
-    app = OnboardPolicyApp(c_dir, scene.flight_height_m)
-    if filter_guidance is not None:
-        model = guidance_model(filter_guidance, scene, cfg.filter_angle_deg)
-        gcfg = problem.GuidanceConfig(**load_meta(filter_guidance)["config"])
-        app = FilteredApp(app, AttitudeLagFilter(model, problem.clearance_fn(scene, gcfg), cfg.filter_margin_m))
-    res = fly_batch(app, scene, cfg.trials, cfg.eval_seed_base, cfg.max_time_s, keep_xy=keep_xy)
-    out = res.summary()
-    if keep_xy:
-        out["xy"] = np.round(res.xy[::5], 3).tolist()
-    atomic_write_bytes(path, json.dumps(out).encode())
-    return out
+    hover_z = scene.flight_height_m
+    plain = [i for i in todo if policies[i][1] is None]
+    apps, widths, order = [OnboardPolicyApp(policies[i][0], hover_z) for i in plain], [1] * len(plain), plain
+    for g in sorted({policies[i][1] for i in todo} - {None}):
+        under = [i for i in todo if policies[i][1] == g]
+        bases = SideBySide([OnboardPolicyApp(policies[i][0], hover_z) for i in under], cfg.trials, hover_z)
+        apps.append(FilteredApp(bases, _attitude_filter(g, scene, cfg)))
+        widths.append(len(under))
+        order = order + under
+    keep = any(policies[i][2] for i in todo)
+    flown = fly_batch_many(apps, scene, cfg.trials, cfg.eval_seed_base, cfg.max_time_s, keep_xy=keep, widths=widths)
+    for i, res in zip(order, flown):
+        out = res.summary()
+        if policies[i][2]:
+            out["xy"] = np.round(res.xy[::5], 3).tolist()
+        atomic_write_bytes(paths[i], json.dumps(out).encode())
+        found[i] = out
+    return found
 
 
 def diagnose(dataset: Path) -> dict:
@@ -228,7 +257,8 @@ def diagnose(dataset: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------- the study
-def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = None) -> DemoResult:
+def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = None, jobs: int = 1) -> DemoResult:
+    """The demo; `jobs` worker processes train and fly the policies (the results do not depend on it)."""
     from crazy_safegil.dataset import store
 
     progress = progress or Progress()
@@ -247,37 +277,43 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
         meta = json.loads((g / "guidance.json").read_text())
         res.guidance[s] = {"grid": meta["grid"], "metrics": meta["metrics"]}
     progress.stage("train")
-    runs = {(m, k, s): train(m, data[m], k, s, cfg, cache) for m in data for k in cfg.demos for s in range(cfg.seeds)}
+    keys = [(m, k, s) for m in data for k in cfg.demos for s in range(cfg.seeds)]
+    runs = dict(zip(keys, map_pool(train, [(m, data[m], k, s, cfg, cache) for m, k, s in keys], jobs)))
     progress.stage("export")
     cdirs = {key: export(r, cache) for key, r in runs.items()}
     progress.stage("evaluate")
     kmax = max(cfg.demos)
     methods = {"BC": ("bc", None), "SAFE-GIL": ("safegil", None), "BC + filter": ("bc", "filter")}
-    for label, (m, flt) in methods.items():
+    # Every flight of the table and of the curve (the smaller counts on the unseen courses only),
+    # keyed by (label, scene, demos, seed); trajectories of seed 0 at kmax.
+    cells = [(label, scene, kmax, s) for label in methods for scene in EVAL_SCENES for s in range(cfg.seeds)]
+    cells += [(label, scene, k, s) for label in ("BC", "SAFE-GIL") for k in cfg.demos if k != kmax
+              for s in range(cfg.seeds) for scene in UNSEEN]
+    # One batch per course and at most BATCH_POLICIES policies: the batches are the pool's tasks.
+    groups = [[c for c in cells if c[1] == scene] for scene in EVAL_SCENES]
+    groups = [g[i:i + BATCH_POLICIES] for g in groups for i in range(0, len(g), BATCH_POLICIES)]
+    calls = [(g[0][1], [(cdirs[(methods[label][0], k, s)], guidance[scene] if methods[label][1] else None,
+                         k == kmax and s == 0) for label, scene, k, s in g], cfg, cache) for g in groups]
+    progress.note(f"{len(cells)} policies x courses of {cfg.trials} flights, in {len(groups)} batches on "
+                  f"{jobs} worker(s)")
+    flown = {c: r for g, rs in zip(groups, map_pool(evaluate, calls, jobs)) for c, r in zip(g, rs)}
+    for label in methods:
         res.table[label], res.goal[label] = {}, {}
         for scene in EVAL_SCENES:
-            rates, goals = [], []
-            for s in range(cfg.seeds):
-                r = evaluate(cdirs[(m, kmax, s)], scene, cfg, cache, guidance[scene] if flt else None,
-                             keep_xy=(s == 0))
-                rates.append(r["collision_rate"])
-                goals.append(r["goal_rate"])
-                res.runs.append(_run_entry(label, scene, kmax, s, r))
-                if "xy" in r:
-                    res.trajectories.setdefault(scene, {})[label] = r["xy"]
-            res.table[label][scene], res.goal[label][scene] = rates, goals
-    for label, m in (("BC", "bc"), ("SAFE-GIL", "safegil")):
+            per_seed = [flown[(label, scene, kmax, s)] for s in range(cfg.seeds)]
+            res.table[label][scene] = [r["collision_rate"] for r in per_seed]
+            res.goal[label][scene] = [r["goal_rate"] for r in per_seed]
+            res.runs.extend(_run_entry(label, scene, kmax, s, r) for s, r in enumerate(per_seed))
+            if "xy" in per_seed[0]:
+                res.trajectories.setdefault(scene, {})[label] = per_seed[0]["xy"]
+    for label in ("BC", "SAFE-GIL"):
         res.curve[label] = {}
         for k in cfg.demos:
-            per_seed = []
-            for s in range(cfg.seeds):
-                # The largest count is in the table already (cached); the smaller ones on the unseen courses.
-                scenes = EVAL_SCENES if k == kmax else UNSEEN
-                rs = {sc: evaluate(cdirs[(m, k, s)], sc, cfg, cache, keep_xy=(k == kmax and s == 0)) for sc in scenes}
-                if k != kmax:
-                    res.runs.extend(_run_entry(label, sc, k, s, r) for sc, r in rs.items())
-                per_seed.append(float(np.mean([rs[sc]["collision_rate"] for sc in UNSEEN])))
-            res.curve[label][k] = per_seed
+            if k != kmax:
+                res.runs.extend(_run_entry(label, sc, k, s, flown[(label, sc, k, s)])
+                                for s in range(cfg.seeds) for sc in UNSEEN)
+            res.curve[label][k] = [float(np.mean([flown[(label, sc, k, s)]["collision_rate"] for sc in UNSEEN]))
+                                   for s in range(cfg.seeds)]
     progress.stage("report")
     report.write_report(res, cfg, out, guidance)
     progress.done()

@@ -21,7 +21,7 @@ import numpy as np
 from crazy_safegil.course.geometry import CODE_NAMES
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.sim.batch import CONTROL_DT_S, BatchSim
-from crazy_safegil.sim.onboard import OnboardApp, run_app
+from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp, run_app
 from crazy_safegil.sim.sensors import SensorNoise
 
 
@@ -67,29 +67,76 @@ def fly_batch(app: OnboardApp, scene: Scene, trials: int, seed_base: int = 0, ma
               noise_scale: float = 1.0, keep_xy: bool = False) -> EvalResult:
     """Fly `trials` drones at once with `app` on board (an OnboardApp answering for all N; one that
     leaves control to the radio is flown as level hover at the flight height)."""
+    return fly_batch_many([app], scene, trials, seed_base, max_time_s, noise_scale, keep_xy)[0]
+
+
+class SideBySide(OnboardApp):
+    """Apps side by side in one batch made of copies of n drones: app p answers for widths[p]
+    consecutive copies (default one each). An app that leaves control to the radio flies level
+    hover at hover_z_m. (An app of width > 1 may itself be a SideBySide, e.g. under one filter.)"""
+
+    def __init__(self, apps: list, n: int, hover_z_m: float, widths: list[int] | None = None):
+        self.apps, self.n, self.hover_z_m = list(apps), int(n), float(hover_z_m)
+        self.widths = [1] * len(self.apps) if widths is None else [int(w) for w in widths]
+        edges = np.cumsum([0, *self.widths])
+        self.copy_slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+        # An app whose flights have all ended is not asked again (fly_batch_many sets this; what
+        # its drones do afterwards changes no result).
+        self.active = [True] * len(self.apps)
+
+    def step(self, inputs: AppInputs) -> AppCommand:
+        parts = []
+        for app, cs, active in zip(self.apps, self.copy_slices, self.active):
+            sl, width = slice(cs.start * self.n, cs.stop * self.n), (cs.stop - cs.start) * self.n
+            out = app.step(AppInputs(inputs.t_s, inputs.state[sl], inputs.tof_mm[sl])) if active else None
+            if out is None:                    # control left to the radio: level hover, not a fallback
+                out = AppCommand(0.0, 0.0, self.hover_z_m, True)
+            elif not isinstance(out, AppCommand):
+                out = AppCommand(*out)
+            parts.append([np.broadcast_to(np.asarray(v, np.float64 if k < 3 else bool), (width,))
+                          for k, v in enumerate(out)])
+        return AppCommand(*(np.concatenate(col) for col in zip(*parts)))
+
+
+def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, max_time_s: float = 20.0,
+                   noise_scale: float = 1.0, keep_xy: bool = False, widths: list[int] | None = None
+                   ) -> list[EvalResult]:
+    """fly_batch of many policies in one batch (BatchSim copies): app p answers for widths[p]
+    policies' `trials` drones each (default 1; see SideBySide), and each policy's result is the
+    one fly_batch gives it alone (the same starts, the same sensor noise), at a fraction of the
+    cost. One EvalResult per policy, in order."""
     if trials < 1:
         raise ValueError("trials must be >= 1")
     base = SensorNoise()
     noise = SensorNoise(*(getattr(base, f) * noise_scale for f in base.__dataclass_fields__))
-    sim = BatchSim(scene, trials, noise=noise, seed=seed_base)
-    sim.reset(start_positions(scene, trials, seed_base), airborne=True)
     hover_z = scene.flight_height_m
     n = trials
-    done = np.zeros(n, bool)
-    outcome = ["timeout"] * n
-    kind: list = [None] * n
-    closest = np.full(n, np.inf)
-    t_end = np.full(n, max_time_s)
-    fallbacks = 0
+    app = apps[0] if len(apps) == 1 and not widths else SideBySide(apps, n, hover_z, widths)
+    copies = sum(app.widths) if isinstance(app, SideBySide) else 1
+    sim = BatchSim(scene, n * copies, noise=noise, seed=seed_base, copies=copies)
+    sim.reset(np.tile(start_positions(scene, trials, seed_base), (copies, 1)), airborne=True)
+    total = n * copies
+    done = np.zeros(total, bool)
+    outcome = ["timeout"] * total
+    kind: list = [None] * total
+    closest = np.full(total, np.inf)
+    t_end = np.full(total, max_time_s)
+    fallbacks = np.zeros(total, np.int64)
+    # A copy's flights are over at the step its last drone ended (fly_batch alone stops there).
+    steps_flown = np.zeros(copies, np.int64)
     xy = [] if keep_xy else None
     steps = int(round(max_time_s / CONTROL_DT_S))
-    for _ in range(steps):
+    for step in range(steps):
+        copy_done = done.reshape(copies, n).all(1)
+        if copies > 1:
+            app.active = [not copy_done[cs].all() for cs in app.copy_slices]
         sp = run_app(app, sim.t_s, sim.estimate(), sim.held_tof_row_mm(), hover_z)
         if sp is None:
             sim.step(0.0, 0.0, hover_z)
         else:
-            fallbacks += int((sp.fallback & ~done).sum())
+            fallbacks += sp.fallback & ~done
             sim.step(sp.roll_rad, sp.pitch_rad, sp.z_m)
+        steps_flown[~copy_done] = step + 1
         live = ~done
         closest[live] = np.minimum(closest[live], sim.clearance_m()[live])
         if keep_xy:
@@ -103,8 +150,13 @@ def fly_batch(app: OnboardApp, scene: Scene, trials: int, seed_base: int = 0, ma
         done |= crashed | goal
         if done.all():
             break
-    return EvalResult(scene.name, n, seed_base, outcome, kind, closest, t_end, fallbacks,
-                      np.array(xy) if keep_xy else None)
+    out = []
+    for p in range(copies):
+        sl = slice(p * n, (p + 1) * n)
+        out.append(EvalResult(scene.name, n, seed_base, outcome[sl], kind[sl], closest[sl], t_end[sl],
+                              int(fallbacks[sl].sum()),
+                              np.array(xy[:steps_flown[p]])[:, sl] if keep_xy else None))
+    return out
 
 
 def write_json(result: EvalResult, path, extra: dict | None = None) -> dict:

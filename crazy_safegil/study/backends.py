@@ -40,15 +40,27 @@ def run_serial(task: Callable, value_path: str, tasks: list, done: Callable) -> 
         done(task(value_path, *t))
 
 
-def run_pool(task: Callable, value_path: str, tasks: list, done: Callable, jobs: int) -> None:
+def _pool(jobs: int) -> ProcessPoolExecutor:
     import multiprocessing as mp
     # spawn, not fork: a forked child of a process that already ran OpenMP (torch)
     # can deadlock in its thread pool
-    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=init_worker,
-                             initargs=(1,)) as pool:
+    return ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=init_worker, initargs=(1,))
+
+
+def run_pool(task: Callable, value_path: str, tasks: list, done: Callable, jobs: int) -> None:
+    with _pool(jobs) as pool:
         futs = [pool.submit(task, value_path, *t) for t in tasks]
         for f in as_completed(futs):
             done(f.result())
+
+
+def map_pool(fn: Callable, calls: list, jobs: int) -> list:
+    """[fn(*args) for args in calls], in that order, on `jobs` worker processes (one torch
+    thread each); jobs <= 1 runs them here, with the thread count left as it is."""
+    if jobs <= 1 or len(calls) <= 1:
+        return [fn(*args) for args in calls]
+    with _pool(min(jobs, len(calls))) as pool:
+        return [f.result() for f in [pool.submit(fn, *args) for args in calls]]
 
 
 def _import_ray():
