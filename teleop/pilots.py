@@ -158,7 +158,7 @@ class KeyboardPilot:
         axis = lambda pos, neg: (pos in d) - (neg in d)  # noqa: E731
         frame.sticks = Sticks(roll_deg=self.lean * m.max_angle_deg * axis(pygame.K_RIGHT, pygame.K_LEFT),
                               pitch_deg=self.lean * m.max_angle_deg * axis(pygame.K_UP, pygame.K_DOWN),
-                              yaw_rate_deg_s=0.5 * m.max_yaw_rate_deg_s * axis(pygame.K_d, pygame.K_a),
+                              yaw_rate_deg_s=0.5 * m.max_yaw_rate_deg_s * axis(pygame.K_a, pygame.K_d),  # A turns left
                               climb_m_s=m.climb_rate_m_s * axis(pygame.K_w, pygame.K_s))
         return frame
 

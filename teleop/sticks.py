@@ -97,7 +97,7 @@ def shape_axis(value: float, dead_band: float, expo: float) -> float:
 class Sticks:
     roll_deg: float = 0.0          # cflib send_setpoint sense: + rolls right (moves -y)
     pitch_deg: float = 0.0         # + pitches forward (moves +x)
-    yaw_rate_deg_s: float = 0.0
+    yaw_rate_deg_s: float = 0.0    # send_zdistance_setpoint sense: + turns left (counter-clockwise from above)
     climb_m_s: float = 0.0
 
 
@@ -109,5 +109,7 @@ def sticks_from_axes(axes: dict[int, float], m: Mapping) -> Sticks:
 
     return Sticks(roll_deg=m.max_angle_deg * axis(m.roll_axis, m.invert_roll),
                   pitch_deg=m.max_angle_deg * axis(m.pitch_axis, m.invert_pitch),
-                  yaw_rate_deg_s=m.max_yaw_rate_deg_s * axis(m.yaw_axis, m.invert_yaw),
+                  # Stick right turns right (clockwise), as in cfclient, which negates the yaw axis
+                  # for its zdistance and hover setpoints (RPYT's firmware decoder negates it instead).
+                  yaw_rate_deg_s=-m.max_yaw_rate_deg_s * axis(m.yaw_axis, m.invert_yaw),
                   climb_m_s=m.climb_rate_m_s * axis(m.height_axis, m.invert_height, shaped=False))

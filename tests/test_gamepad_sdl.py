@@ -48,7 +48,10 @@ def test_each_pad_flies_mode_2_through_sdl(pads, kind, mapping):
     pad.axis(m.pitch_axis, -0.6)                    # right stick pushed forward (SDL: up is negative)
     pad.axis(m.roll_axis, 0.5)                      # ... and right
     pad.axis(m.height_axis, -1.0)                   # left stick fully up
+    pad.axis(m.yaw_axis, 0.5)                       # ... and right: turn right, clockwise as in cfclient
     frame, _ = poll(pilot)
+    assert frame.sticks.yaw_rate_deg_s == pytest.approx(-m.max_yaw_rate_deg_s * shape_axis(0.5, m.dead_band, m.expo),
+                                                        rel=1e-3)      # SDL's 16-bit axis
     assert frame.sticks.pitch_deg == pytest.approx(m.max_angle_deg * shape_axis(0.6, m.dead_band, m.expo), abs=1e-3)
     assert frame.sticks.roll_deg == pytest.approx(m.max_angle_deg * shape_axis(0.5, m.dead_band, m.expo), abs=1e-3)
     assert frame.sticks.climb_m_s == pytest.approx(m.climb_rate_m_s, abs=1e-3)
