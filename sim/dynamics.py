@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crazy_safegil.course.body import DRONE_RADIUS_M, FLOOR_IMPACT_SPEED_M_S, FLOOR_IMPACT_TILT_RAD
+from crazy_safegil.course.body import DRONE_RADIUS_M, FLOOR_IMPACT_SPEED_M_S, FLOOR_IMPACT_TILT_RAD, MAX_TILT_DEG
 from crazy_safegil.course.frames import PITCH, ROLL, STATE_DIM, VX, VY, VZ, YAW, X, Y, Z
 
 _COS_IMPACT_TILT = math.cos(FLOOR_IMPACT_TILT_RAD)
@@ -63,7 +63,7 @@ class DroneParams:
     n_motors: int = 4
     pwm_max: float = 65535.0
     tau_att_s: float = 0.08
-    max_tilt_rad: float = math.radians(30.0)
+    max_tilt_rad: float = math.radians(MAX_TILT_DEG)
     max_tilt_rate_rad_s: float = math.radians(720.0)
     drag_xy_n_per_m_s: float = 7.6e-3
     drag_z_n_per_m_s: float = 8.6e-3

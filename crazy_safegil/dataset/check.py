@@ -14,9 +14,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.dataset import schema, store
 
-MAX_ANGLE_DEG = 30.0          # the firmware's tilt limit: no recorded roll/pitch command lies beyond it
+MAX_ANGLE_DEG = MAX_TILT_DEG  # no recorded roll/pitch command lies beyond the firmware's tilt limit
 
 # meta/info.json as LeRobot's DatasetInfo declares it; any other key is ignored with a warning.
 INFO_KEYS = {"codebase_version": str, "fps": int, "features": dict, "total_episodes": int, "total_frames": int,

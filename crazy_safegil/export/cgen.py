@@ -13,6 +13,7 @@ given, so the same run always gives the same bytes.
 """
 from __future__ import annotations
 
+from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.course.frames import STATE_LOG_VARS, TOF_LOG_VARS
 from crazy_safegil.dataset.observation import SOURCE_DOC, SOURCES, STATE_DIM, TOF_MAX_M, TOF_ZONES
 from crazy_safegil.export import ExportError
@@ -20,7 +21,7 @@ from crazy_safegil.export.cmlp import c_array, c_float, describe, forward_source
 from crazy_safegil.export.fold import FoldedPolicy
 from crazy_safegil.guidance.onboard import state_layout_id
 
-ANGLE_LIMIT_DEG = 30.0
+ANGLE_LIMIT_DEG = MAX_TILT_DEG
 
 
 def _log_names(log_vars) -> tuple[str, str]:

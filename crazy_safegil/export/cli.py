@@ -124,6 +124,7 @@ def run_export(args) -> int:
 
 def run_sim_eval(args) -> int:
     from crazy_safegil import validate
+    from crazy_safegil.course.body import MAX_TILT_DEG
     from crazy_safegil.course.scene import load_scene
     from crazy_safegil.export.evaluate import fly_batch, write_json
     from crazy_safegil.export.host import CPolicy
@@ -133,7 +134,8 @@ def run_sim_eval(args) -> int:
     validate.integer(args.trials, "--trials", 1, 100_000)
     validate.integer(args.seed_base, "--seed-base", 0, 2**32 - 1)
     validate.number(args.max_time, "--max-time", 0.0, 3600.0, lo_open=True, unit="s")
-    validate.number(args.max_angle, "--max-angle", 0.0, 30.0, lo_open=True, unit="deg (the firmware's tilt limit)")
+    validate.number(args.max_angle, "--max-angle", 0.0, MAX_TILT_DEG, lo_open=True,
+                    unit="deg (the firmware's tilt limit)")
     validate.number(args.noise, "--noise", 0.0, 10.0)
     scene = load_scene(args.scene)
     out = check_new_file(args.out or f"out/sim_eval/{scene.name}-seed{args.seed_base}.json", args.overwrite)

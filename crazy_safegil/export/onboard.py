@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from crazy_safegil.course import frames
+from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.dataset.observation import raw_from_log, source_index
 from crazy_safegil.export.host import CPolicy
 from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp
@@ -73,6 +74,6 @@ class TorchPolicyApp(OnboardApp):
         finally:
             torch.set_num_threads(threads)
         valid = np.isfinite(out).all(1) & np.isfinite(x).all(1)
-        cap = min(max(self.max_angle_deg, 0.0), 30.0)
+        cap = min(max(self.max_angle_deg, 0.0), MAX_TILT_DEG)
         out = np.where(valid[:, None], np.clip(np.nan_to_num(out), -cap, cap), 0.0)
         return AppCommand(out[:, 0], frames.wire_pitch(out[:, 1]), self.z_m, valid)

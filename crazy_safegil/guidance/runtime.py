@@ -32,6 +32,7 @@ import numpy as np
 
 from crazy_safegil import validate
 from crazy_safegil.course import frames
+from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.errors import UserError
 
@@ -44,9 +45,8 @@ GRID_FILE = "values.npz"
 # period, it is 200 times weaker than the velocity term), short against the attitude and braking
 # time scales (~0.5 s) so the first-order expansion still holds.
 LOOKAHEAD_S = 0.2
-# The largest roll/pitch a guidance model may command or inject (deg): the simulated and real
-# firmware's tilt limit is 30 deg.
-MAX_ANGLE_DEG = 30.0
+# The largest roll/pitch a guidance model may command or inject (deg): the firmware's tilt limit.
+MAX_ANGLE_DEG = MAX_TILT_DEG
 # The search's 4 corner disturbances, as (roll, pitch) signs of +-dbar x d_scale, in the order tried
 # (the first of equal V wins): the exported on-board C uses this table too.
 CORNERS = ((1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0))
