@@ -64,3 +64,15 @@ def test_summary_by_base_and_paired():
     assert p["a_mean"] == pytest.approx(0.25) and p["b_mean"] == pytest.approx(0.55)
     assert p["ratio"] == pytest.approx(0.25 / 0.55) and p["diff"] == pytest.approx(-0.3)
     assert p["a_lower"] == 6 and p["diff_lo"] <= -0.3 <= p["diff_hi"]
+
+
+def test_demo_table_gives_the_interval_over_seeds_clipped_to_rates():
+    from crazy_safegil.demo.config import EVAL_SCENES, DemoResult
+    from crazy_safegil.demo.report import table_markdown
+
+    # per-seed rates 0.1, 0.2, 0.3: mean 0.2, sd (ddof 1) 0.1, t(0.975, 2) = 4.303 -> [-0.048, 0.448]
+    res = DemoResult(config={"trials": 40}, table={"BC": {s: [0.1, 0.2, 0.3] for s in EVAL_SCENES},
+                                                   "SAFE-GIL": {s: [0.5] for s in EVAL_SCENES}})
+    rows = table_markdown(res).splitlines()
+    assert rows[2].count("20 % [0, 45], seeds ± 8") == len(EVAL_SCENES)
+    assert rows[3].count("| 50 %") == len(EVAL_SCENES)         # one seed: no interval to give

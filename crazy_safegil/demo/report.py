@@ -9,34 +9,30 @@ import numpy as np
 
 from crazy_safegil import __version__
 from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig, DemoResult
+from crazy_safegil.study.stats import mean_ci
 
 COLOURS = {"BC": "tab:red", "SAFE-GIL": "tab:blue", "BC + filter": "tab:green"}
 
 
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a rate k / n (flights pooled over seeds)."""
-    if n == 0:
-        return math.nan, math.nan
-    p = k / n
-    c = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    mid = (p + z * z / (2 * n)) / (1 + z * z / n)
-    return max(0.0, mid - c), min(1.0, mid + c)
-
-
 def table_markdown(res: DemoResult, which: str = "table") -> str:
     """The collision-rate table (`which="table"`) or the goal-rate table (`"goal"`): per cell the
-    rate over all flights of all seeds, its 95 % interval, and the spread over seeds."""
-    trials = res.config.get("trials", 0)
+    mean of the per-seed rates (every seed flies the same number of flights, so it is also the
+    rate over all flights), the 95 % t-interval of that mean over seeds, and the seeds' spread.
+
+    The interval is over seeds, not flights: the flights of one policy are not independent (they
+    share its route), so an interval over the pooled flights would understate the error."""
     head = "| method | " + " | ".join(f"{s} ({'unseen' if s in UNSEEN else 'seen'})" for s in EVAL_SCENES) + " |"
     rows = [head, "|---|" + "---|" * len(EVAL_SCENES)]
     for label, by_scene in getattr(res, which).items():
         cells = []
         for s in EVAL_SCENES:
-            r = np.array(by_scene[s])
-            k, n = int(round(float(r.sum()) * trials)), trials * len(r)
-            lo, hi = wilson(k, n)
-            spread = f", seeds ± {100 * r.std():.0f}" if len(r) > 1 else ""
-            cells.append(f"{100 * r.mean():.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]{spread}")
+            r = np.array(by_scene[s], dtype=np.float64)
+            mean, lo, hi = mean_ci(r)
+            if len(r) > 1:
+                cells.append(f"{100 * mean:.0f} % [{100 * max(lo, 0.0):.0f}, {100 * min(hi, 1.0):.0f}], "
+                             f"seeds ± {100 * r.std():.0f}")
+            else:
+                cells.append(f"{100 * mean:.0f} %")
         rows.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
@@ -175,8 +171,8 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
         "",
         "## Collision rate (the layout of the paper's Table III)",
         "",
-        "Per cell: the rate over all flights of all seeds, [its 95 % Wilson interval], and the spread of the",
-        "per-seed rates.",
+        "Per cell: the mean of the per-seed rates, [its 95 % t-interval over the training seeds, the unit of",
+        "replication], and the spread (standard deviation) of the per-seed rates.",
         "",
         table_markdown(res),
         "",
