@@ -31,6 +31,8 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
      "unknown scene 'atlantis'"),
     (["demo", "--full", "--tiny"], "exclude each other"),
     (["demo", "--tiny", "--eval-seed-base", "-1"], "must be >= 0"),
+    (["demo", "--tiny", "--demos", "4,2"], "distinct increasing counts"),
+    (["demo", "--tiny", "--demos", "2,four"], "comma-separated whole numbers"),
 ])
 def test_bad_input_is_one_clear_line(args, message):
     proc = run_cli(*args)

@@ -24,6 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cache", default="cache/demo", help="stage cache (default cache/demo)")
     p.add_argument("--trials", type=int, default=None, help="evaluation flights per cell")
     p.add_argument("--seeds", type=int, default=None, help="policy training seeds")
+    p.add_argument("--demos", default=None, metavar="K1,K2,...",
+                   help="demonstrations per training scene for the learning curve (default 2,4,8); the largest "
+                        "is collected and gives the tables")
     p.add_argument("--dmax", type=float, default=None, help="SAFE-GIL's dmax (fraction of 25 deg; default 0.3)")
     p.add_argument("--eval-seed-base", type=int, default=None, metavar="N",
                    help="first seed of the evaluation starts (default 10000); another base flies starts never seen")
@@ -34,6 +37,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "the results do not depend on it")
     p.add_argument("--features", default=None, help="policy inputs, as `safegil train --features` (e.g. x,y,vx,vy,tof)")
     p.set_defaults(func=run_demo)
+
+
+MAX_DEMOS = 100     # per training scene: the scripted pilot flies them all over the simulated radio
+
+
+def parse_demos(text: str) -> tuple[int, ...]:
+    """"2,4,8" -> (2, 4, 8): distinct counts from 1 to MAX_DEMOS, in increasing order."""
+    try:
+        ks = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"--demos takes comma-separated whole numbers (e.g. 2,4,8), got {text!r}") from None
+    if not ks or any(not 1 <= k <= MAX_DEMOS for k in ks) or list(ks) != sorted(set(ks)):
+        raise UserError(f"--demos takes distinct increasing counts from 1 to {MAX_DEMOS} (e.g. 2,4,8), got {text!r}")
+    return ks
 
 
 def run_demo(args) -> int:
@@ -47,6 +64,8 @@ def run_demo(args) -> int:
         cfg = replace(cfg, trials=args.trials)
     if args.seeds is not None:
         cfg = replace(cfg, seeds=args.seeds)
+    if args.demos is not None:
+        cfg = replace(cfg, demos=parse_demos(args.demos))
     for name in ("eval_seed_base", "pilot_seed_base"):
         value = getattr(args, name)
         if value is not None:
