@@ -76,3 +76,12 @@ def test_demo_table_gives_the_interval_over_seeds_clipped_to_rates():
     rows = table_markdown(res).splitlines()
     assert rows[2].count("20 % [0, 45], seeds ± 8") == len(EVAL_SCENES)
     assert rows[3].count("| 50 %") == len(EVAL_SCENES)         # one seed: no interval to give
+
+
+def test_study_table_clips_a_rates_interval_to_what_a_rate_can_be():
+    from crazy_safegil.study.report import _ci
+
+    row = {"collision_rate_mean": 0.98, "collision_rate_lo": 0.96, "collision_rate_hi": 1.01,
+           "cost_mean": 1.0, "cost_lo": -0.5, "cost_hi": 2.5}
+    assert _ci(row, "collision_rate") == "0.98 [0.96, 1.00]"
+    assert _ci(row, "cost") == "1.00 [-0.50, 2.50]"        # not a rate: as computed

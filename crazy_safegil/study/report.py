@@ -37,11 +37,15 @@ def _fmt(m, s, digits=2):
 
 
 def _ci(row: dict, f: str, digits: int = 2) -> str:
-    """mean [95 % interval] of metric f in a summary row."""
+    """mean [95 % interval] of metric f in a summary row; a rate's interval is clipped to [0, 1]
+    (the t-interval is symmetric and can cross the bounds a rate cannot)."""
     m = row.get(f"{f}_mean")
     if m is None:
         return "-"
-    return f"{m:.{digits}f} [{row[f'{f}_lo']:.{digits}f}, {row[f'{f}_hi']:.{digits}f}]"
+    lo, hi = row[f"{f}_lo"], row[f"{f}_hi"]
+    if f.endswith("_rate"):
+        lo, hi = max(lo, 0.0), min(hi, 1.0)
+    return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def _bases(row: dict, f: str, digits: int = 2) -> str:
