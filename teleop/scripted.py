@@ -36,11 +36,23 @@ class PilotStyle:
     preferred_clearance_m: float = 0.35  # the route keeps about this far from surfaces where it can
     hard_clearance_m: float = 0.04      # cells closer than this are not flown through at all
     lookahead_m: float = 0.4            # how far along the route the pilot looks
+    # The route ends this far inside the goal box: a pilot flies into the box, not to its edge.
+    # Aimed at the edge, a pilot pushed by SAFE-GIL's disturbance circled the box's corner until
+    # the episode timed out (5 of 56 guided w11 demonstrations, 3000 frames each).
+    goal_inset_m: float = 0.15
     gain_deg_per_m_s: float = 14.0     # stick lean per m/s of velocity error
     max_tilt_deg: float = 15.0
     reaction_s: float = 0.15
     stick_noise_deg: float = 0.8
     noise_tau_s: float = 0.5
+
+
+def goal_core(scene: Scene, inset_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of the goal box shrunk by inset_m on every side (m); a side shorter than
+    2 x inset_m shrinks to its middle, so the core is never empty."""
+    lo, hi = np.array(scene.goal_lo_m, dtype=float), np.array(scene.goal_hi_m, dtype=float)
+    inset = np.minimum(inset_m, (hi - lo) / 2)
+    return lo + inset, hi - inset
 
 
 class CostToGo:
@@ -66,7 +78,7 @@ class CostToGo:
         self.clearance = clear
         penalty = 1.0 + 8.0 * np.clip((style.preferred_clearance_m - clear) / style.preferred_clearance_m, 0, None)
         blocked = clear < style.hard_clearance_m
-        glo, ghi = np.array(scene.goal_lo_m), np.array(scene.goal_hi_m)
+        glo, ghi = goal_core(scene, style.goal_inset_m)
         goal = (gx >= glo[0]) & (gx <= ghi[0]) & (gy >= glo[1]) & (gy <= ghi[1]) & ~blocked
         self.cost = cost_to_go(goal, blocked, penalty)
         self._next = self._descent_moves()

@@ -38,3 +38,17 @@ def test_carrot_table_is_the_steepest_descent_walk():
     # Inside a blocked cylinder the cost is infinite everywhere around: the walk stays put.
     c = scene.cylinders[0]
     assert np.allclose(route.carrot((c.x_m, c.y_m), 0.4), route.lo + route.res * np.array(route.cell((c.x_m, c.y_m))))
+
+
+def test_the_route_leads_into_the_goal_box_not_to_its_edge():
+    """Outside the goal box, near its edge, the pilot's carrot lies well inside the box: it flies
+    in, rather than hovering at (and, pushed by the disturbance, circling) the nearest edge point."""
+    scene = load_scene("w11")
+    style = PilotStyle()
+    route = CostToGo(scene, style, DRONE_RADIUS_M)
+    (lx, ly), (hx, hy) = scene.goal_lo_m, scene.goal_hi_m
+    inset = 0.1                  # well inside: the route's end (0.15 m in by default, to a 5 cm cell)
+    # where the guided w11 demonstrations circled: around the box's (-x, -y) corner, and before its -x face
+    for xy in ((lx - 0.1, ly - 0.1), (lx - 0.15, ly + 0.05), (lx + 0.05, ly - 0.15), (lx - 0.2, 0.0)):
+        cx, cy = route.carrot(xy, style.lookahead_m)
+        assert lx + inset <= cx <= hx - inset and ly + inset <= cy <= hy - inset, (xy, (cx, cy))

@@ -87,12 +87,14 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
     from crazy_safegil.dataset.store import DatasetError, is_dataset, read_info
     from crazy_safegil.teleop.app import FlyConfig
     from crazy_safegil.teleop.pilots import make_pilot
+    from crazy_safegil.teleop.scripted import PilotStyle
     from crazy_safegil.teleop.session import fly
 
     k = max(cfg.demos)
     meta = json.loads((guidance_dir / "guidance.json").read_text())
+    # The pilot's style is part of what it flies (a changed route is a new dataset).
     key = _key("collect", __version__, scene_name, guided, k, cfg.dmax if guided else 0.0, cfg.pilot_seed_base,
-               meta["build_key"])
+               meta["build_key"], asdict(PilotStyle()))
     out = cache / "collect" / f"{scene_name}-{'safegil' if guided else 'bc'}-{key}"
     try:
         if is_dataset(out) and read_info(out)["total_episodes"] >= k:
