@@ -17,6 +17,10 @@ class DemoConfig:
     trials: int = 40                           # evaluation flights per scene and policy
     dmax: float = 0.3                          # the published flights: dbar ~ 0.3 U(0, 1)
     epochs: int = 30
+    # Train on every demonstration (the paper's BC): held out for validation, 3 of 16 episodes went
+    # unseen, and which 3 decided a seed (the seeds that held out one long w11 demonstration
+    # collided 2.8x more on the unseen courses).
+    val_frac: float = 0.0
     hidden: tuple[int, ...] = (32, 32, 32)
     features: tuple[str, ...] | None = None    # policy inputs (None: the trainer's default y, vx, vy, ToF)
     # BC + filter: collect.filter.AttitudeLagFilter on the scene's V(x; 0): the policy's command

@@ -55,6 +55,10 @@ class StudyConfig:
     jobs: int = 1
     ablate: list = field(default_factory=list)
     bc_steps: int = 1000
+    # Every demonstration is trained on: a held-out one would be 1 of 2-5 here (bc._split keeps at
+    # least one), and which one decided a seed's result (one-sided taxi episodes, at K = 2 the only
+    # guided one trained on). The paper's BC fits all its demonstrations.
+    bc_val_fraction: float = 0.0
     rounds: int = 3
     grid: list | None = None
     horizon: float | None = None
@@ -113,7 +117,8 @@ def make_env_expert(system: str):
 
 def make_context(cfg: StudyConfig, value, dmax: float) -> Context:
     env, expert = make_env_expert(cfg.system)
-    return Context(env, expert, value, dmax, bc=BCConfig(steps=cfg.bc_steps), rounds=cfg.rounds,
+    return Context(env, expert, value, dmax, bc=BCConfig(steps=cfg.bc_steps, val_fraction=cfg.bc_val_fraction),
+                   rounds=cfg.rounds,
                    filter_eps=DEFAULTS[cfg.system]["filter_eps"], obs=OBSERVATIONS[cfg.observation]())
 
 
