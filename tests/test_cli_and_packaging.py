@@ -104,6 +104,9 @@ def test_demo_runs_end_to_end_at_a_tiny_size(tmp_path):
     assert table_markdown(res) in (out / "report.md").read_text()
     evals = [json.loads(p.read_text()) for p in cache.glob("eval/*.json")]
     assert evals and all(e["trials"] == cfg.trials and len(e["outcome"]) == cfg.trials for e in evals)
+    # Every policy is fitted to all its demonstrations: none is held out for validation.
+    runs = [json.loads(p.read_text()) for p in cache.glob("train/*/config.json")]
+    assert runs and all(r["history"]["val_episodes"] == [] and r["history"]["train_episodes"] for r in runs)
     # BC's demonstrations carry V but no disturbance; SAFE-GIL's are pushed within dbar x 25 deg.
     for d in cache.glob("collect/*-*-*"):
         frames = store.read_frames(d)

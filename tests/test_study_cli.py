@@ -36,6 +36,7 @@ def test_study_writes_results_table_and_plots(tmp_path):
     assert {p["a"] for p in res["paired"]} == {"safegil"}
     assert {r["dmax"] for r in res["ablation"]} == {0.3, 0.6}
     assert res["config"]["seed_bases"] == [3, 4] and res["execution"]["machine"]["cores"] >= 1
+    assert res["config"]["bc"]["val_fraction"] == 0.0      # every demonstration is trained on
     assert res["execution"]["backend"] == "serial"
     for f in ("results.md", "fig_safety.png", "fig_filter.png", "fig_demos.png", "fig_rollouts.png", "fig_values.png"):
         assert (out.parent / f).is_file(), f
