@@ -146,6 +146,22 @@ class GuidanceRuntime:
         self.invalid_inputs = 0
         self.clamped_inputs = 0
         self._probe()
+        self._bind_one()
+
+    def _bind_one(self) -> None:
+        """disturbance_one's evaluation: the session's input and outputs bound once to fixed arrays
+        (io_binding), so a run allocates nothing and touches less cold memory after the loop's 10 ms
+        sleep (about 50 us a call less on the benchmark machine). The same session, graph and
+        kernels as evaluate(), so the same numbers bit for bit. (A second session with the batch
+        fixed at 1 saves 15 us more, but onnxruntime then folds and fuses the graph differently:
+        with a last hidden layer of width 1 its gradient differed in the last bit.)"""
+        v, g = self.session.run(None, {"inputs": self._one})     # the output shapes of one state
+        self._v_one, self._g_one = np.zeros_like(v), np.zeros_like(g)
+        bind = self.session.io_binding()
+        bind.bind_cpu_input("inputs", self._one)                 # by reference: disturbance_one fills _one
+        for out, arr in zip(self.session.get_outputs(), (self._v_one, self._g_one)):
+            bind.bind_output(out.name, "cpu", 0, arr.dtype, list(arr.shape), arr.ctypes.data)
+        self._binding_one = bind
 
     def _probe(self) -> None:
         """A model that gives NaN or inf on its own domain is refused at load, not flown."""
@@ -189,12 +205,12 @@ class GuidanceRuntime:
             one[0, i] = min(max(val, lo), hi)
         b = min(max(dbar, 0.0), self.dbar_max)
         one[0, 4] = b
-        v, g = self.session.run(None, {"inputs": one})
-        g = g[0].tolist()
+        self.session.run_with_iobinding(self._binding_one)
+        g = self._g_one[0].tolist()
         # push_gradient's rule, in floats
         d_roll, d_pitch = frames.lean_towards(-_sign(g[2] + 0.5 * LOOKAHEAD_S * g[0]),
                                               -_sign(g[3] + 0.5 * LOOKAHEAD_S * g[1]), b * self.d_scale_deg)
-        return d_roll, d_pitch, float(v[0])
+        return d_roll, d_pitch, self._v_one.item()
 
     # ------------------------------------------------------------------ one query (the 100 Hz loop)
     def query(self, state, dbar: float, command_deg=(0.0, 0.0)) -> GuidanceOutput:
