@@ -26,6 +26,7 @@ from crazy_safegil.course.body import DRONE_RADIUS_M
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.errors import UserError
 from crazy_safegil.gridpath import cost_to_go
+from crazy_safegil.teleop.draws import DrawnAhead
 
 MAX_ROUTE_CELLS = 1_100_000     # a 50 m x 50 m arena (the scene's bound) at 5 cm: the search is bounded
 
@@ -54,6 +55,7 @@ class CostToGo:
     def __init__(self, scene: Scene, style: PilotStyle, radius_m: float, res_m: float = 0.05):
         self.res = res_m
         self.lo = np.array(scene.arena_lo_m, dtype=float)
+        self._lo = self.lo.tolist()
         hi = np.array(scene.arena_hi_m, dtype=float)
         self.shape = tuple(int(v) for v in np.ceil((hi - self.lo) / res_m).astype(int) + 1)
         if self.shape[0] * self.shape[1] > MAX_ROUTE_CELLS:
@@ -74,15 +76,19 @@ class CostToGo:
 
     def cell(self, xy) -> tuple[int, int]:
         # Python floats, not numpy: this runs twice per 100 Hz step (round() rounds half to even, as np.round).
-        i = min(max(int(round((float(xy[0]) - self.lo[0]) / self.res)), 0), self.shape[0] - 1)
-        j = min(max(int(round((float(xy[1]) - self.lo[1]) / self.res)), 0), self.shape[1] - 1)
+        i = min(max(int(round((float(xy[0]) - self._lo[0]) / self.res)), 0), self.shape[0] - 1)
+        j = min(max(int(round((float(xy[1]) - self._lo[1]) / self.res)), 0), self.shape[1] - 1)
         return i, j
 
     def carrot(self, xy, distance_m: float) -> np.ndarray:
         """The point `distance_m` down the route from xy (steepest descent on the cost)."""
+        return np.array(self.carrot_xy(xy, distance_m))
+
+    def carrot_xy(self, xy, distance_m: float) -> tuple[float, float]:
+        """carrot() as Python floats, for the pilot's 100 Hz step (the same arithmetic as lo + res * cell)."""
         i, j = self.cell(xy)
-        k = int(self._carrot_cells(max(1, int(distance_m / self.res)))[i * self.shape[1] + j])
-        return self.lo + self.res * np.array(divmod(k, self.shape[1]), dtype=float)
+        i, j = divmod(int(self._carrot_cells(max(1, int(distance_m / self.res)))[i * self.shape[1] + j]), self.shape[1])
+        return self._lo[0] + self.res * i, self._lo[1] + self.res * j
 
     def _carrot_cells(self, steps: int) -> np.ndarray:
         """Per cell (flat index), the cell `steps` steepest-descent moves on: the walk done once for
@@ -127,29 +133,33 @@ class ScriptedPilot:
             raise UserError(f"scene {scene.name}: the scripted pilot finds no route from the start to the goal "
                             f"(clear of obstacles by {style.hard_clearance_m} m); widen the gaps or move the goal")
         self.rng = np.random.default_rng(seed)
+        self._normals = DrawnAhead(self.rng.standard_normal)    # the stick noise; nothing else draws from rng
         self._seen: collections.deque = collections.deque(maxlen=max(1, round(style.reaction_s / period_s)) + 1)
-        self._noise = np.zeros(2)
-        self._goal = np.array(scene.goal_center_m)
+        # Python floats, not numpy arrays: the pilot's step is a few dozen operations on pairs, and
+        # numpy's per-call cost on [2] arrays was most of the teleop loop's time in the pilot.
+        self._noise = (0.0, 0.0)
+        self._goal = tuple(float(v) for v in scene.goal_center_m)
 
     @property
     def z_m(self) -> float:
         return self.scene.flight_height_m
 
-    def desired_velocity(self, x: float, y: float) -> np.ndarray:
-        p = np.array([x, y])
-        carrot = self.route.carrot(p, self.style.lookahead_m)
-        d = carrot - p
-        dist = float(np.hypot(*d))
+    def desired_velocity(self, x: float, y: float) -> tuple[float, float]:
+        cx, cy = self.route.carrot_xy((x, y), self.style.lookahead_m)
+        dx, dy = cx - x, cy - y
+        # np.hypot, not math.hypot: libm's hypot, which need not round as CPython's own does.
+        dist = float(np.hypot(dx, dy))
         if dist < 1e-6:
-            d, dist = self._goal - p, float(np.hypot(*(self._goal - p))) + 1e-6
-        return d / dist * self.style.cruise_m_s
+            dx, dy = self._goal[0] - x, self._goal[1] - y
+            dist = float(np.hypot(dx, dy)) + 1e-6
+        return dx / dist * self.style.cruise_m_s, dy / dist * self.style.cruise_m_s
 
     def intent(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
         """pi*(x): the (roll_deg, pitch_deg) the pilot means at this state, without its reaction
         delay and stick noise. This is the label Algorithm 1 stores, (x, pi*(x)): it depends on
         the recorded state only, so it cannot teach compensation of a disturbance the pilot met
         `reaction_s` earlier."""
-        return self._lean(self.desired_velocity(x, y), vx, vy, np.zeros(2))
+        return self._lean(self.desired_velocity(x, y), vx, vy, (0.0, 0.0))
 
     def command(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
         """The stick the pilot moves this period (cflib `send_setpoint` sense, deg): its intent
@@ -158,7 +168,9 @@ class ScriptedPilot:
         self._seen.append((x, y, vx, vy))
         x, y, vx, vy = self._seen[0]          # what the pilot saw reaction_s ago
         a = self.period_s / s.noise_tau_s
-        self._noise += a * (s.stick_noise_deg * math.sqrt(2 / a) * self.rng.standard_normal(2) - self._noise)
+        scale = s.stick_noise_deg * math.sqrt(2 / a)
+        (z0, z1), (n0, n1) = self._normals.take(2), self._noise
+        self._noise = (n0 + a * (scale * z0 - n0), n1 + a * (scale * z1 - n1))
         return self._lean(self.desired_velocity(x, y), vx, vy, self._noise)
 
     def _lean(self, v_des, vx: float, vy: float, noise) -> tuple[float, float]:
