@@ -43,6 +43,7 @@ from crazy_safegil.dataset import observation
 from crazy_safegil.dataset.store import DatasetWriter
 from crazy_safegil.errors import Terminated, UserError
 from crazy_safegil.teleop import landing
+from crazy_safegil.teleop.draws import UniformAhead
 from crazy_safegil.teleop.flight import LinkError
 from crazy_safegil.teleop.recorder import Recorder
 from crazy_safegil.teleop.telemetry import Telemetry
@@ -57,6 +58,12 @@ RESET_TIMEOUT_S = 1.0
 PARAM_FETCH_TIMEOUT_S = 10.0
 GIL_SWITCH_S = 0.0005
 Z_MIN_M, Z_MAX_M = 0.2, 1.5
+
+
+def _clip(v: float, lim: float) -> float:
+    """np.clip(v, -lim, lim) of one float, NaN kept (the 100 Hz loop: numpy's per-call cost on a
+    [2] array is many times this)."""
+    return min(max(v, -lim), lim)
 
 
 class State:
@@ -130,6 +137,9 @@ class TeleopApp:
         self.onboard = onboard
         self.tel = Telemetry(cf, period_ms=10, guidance_vars=onboard.LOG_VARS if onboard else ())
         self.rng = np.random.default_rng(cfg.seed)
+        # Algorithm 1's dbar draws, taken ahead in blocks (teleop/draws.py): nothing else may draw
+        # from self.rng, or the order of the draws would change.
+        self._draws = UniformAhead(self.rng)
         self._guided = SafeGILSource(model, cfg.dmax) if model is not None else onboard
         self.guidance_on = self._guided is not None
         if onboard is not None:
@@ -383,13 +393,14 @@ class TeleopApp:
         # FLYING
         self.z_target = min(Z_MAX_M, max(Z_MIN_M, self.z_target + frame.sticks.climb_m_s * dt))
         lim = self.cfg.max_angle_deg
-        pilot = np.clip(np.array([roll_cmd, pitch_cmd], dtype=np.float64), -lim, lim)
+        p_roll, p_pitch = _clip(roll_cmd, lim), _clip(pitch_cmd, lim)
+        pilot = np.array([p_roll, p_pitch], dtype=np.float64)
         # Algorithm 1 stores (x, pi*(x)): the expert's own command, never pilot + disturbance.
-        label = pilot if frame.label_deg is None else np.clip(np.asarray(frame.label_deg, np.float64), -lim, lim)
+        label = pilot if frame.label_deg is None else np.array([_clip(v, lim) for v in frame.label_deg], np.float64)
         x4 = np.array([obs["stateEstimate.x"], obs["stateEstimate.y"], obs["stateEstimate.vx"],
                        obs["stateEstimate.vy"]], dtype=np.float64)
         source = self._guided if (self.guidance_on and self._guided is not None) else self._unguided
-        applied, rec = guided_action(x4, pilot, source, self.rng, value_model=self.model, value_dbar=0.0)
+        applied, rec = guided_action(x4, pilot, source, self._draws, value_model=self.model, value_dbar=0.0)
         value = float(rec.value)
         filtered = False
         if self._filter is not None:
@@ -399,13 +410,16 @@ class TeleopApp:
                 filtered = True
                 applied = safe[0].copy()
                 rec.d[:] = 0.0
-        applied = np.clip(applied, -lim, lim)
-        if not np.isfinite(applied).all():
+        a_roll, a_pitch = (_clip(v, lim) for v in applied.tolist())
+        if not (math.isfinite(a_roll) and math.isfinite(a_pitch)):
             # Something downstream of the pilot gave NaN: fly the pilot (already clipped), not level.
-            applied = pilot.copy() if np.isfinite(pilot).all() else np.zeros(2)
+            a_roll, a_pitch = (p_roll, p_pitch) if math.isfinite(p_roll) and math.isfinite(p_pitch) else (0.0, 0.0)
+        applied = np.array([a_roll, a_pitch], dtype=np.float64)
         # With on-board guidance the drone adds d* itself: it gets the pilot's command.
-        sent = np.clip(pilot, -lim, lim) if self.onboard is not None else applied
-        self._send(float(sent[0]), float(sent[1]), yaw_cmd, self.z_target)
+        if self.onboard is not None:
+            self._send(p_roll, p_pitch, yaw_cmd, self.z_target)
+        else:
+            self._send(a_roll, a_pitch, yaw_cmd, self.z_target)
         if self._ep is not None and new_sample:
             self._record(obs, label, rec, value, applied, filtered, crashed)
             if self.view is not None:
