@@ -520,8 +520,8 @@ class TeleopApp:
             self._pending_open = False
             self._open_episode()
         if self.state == State.FLYING and self._ep is not None:
-            xy = np.array([[obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"])]])
-            if bool(geometry.in_goal(xy, self.cfg.scene)[0]):
+            if geometry.in_goal_at(obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"]),
+                                   self.cfg.scene):
                 self._close_episode("goal")
                 self._begin_landing("goal")
             elif self._ep["frames"] * PERIOD_S >= self.cfg.episode_timeout_s:
@@ -574,7 +574,7 @@ class TeleopApp:
         if self.writer:
             index = self.writer.begin_episode(self.cfg.scene.name, self.pilot.name, self.cfg.seed + len(self.episodes),
                                               guided, self.cfg.dmax if guided else 0.0)
-        self._ep = {"index": index, "frames": 0, "t0_ms": None, "min_clear": math.inf, "values": [],
+        self._ep = {"index": index, "frames": 0, "t0_ms": None, "xy": [], "values": [],
                     "link_lost_frames": 0, "last_wall": time.perf_counter()}
 
     def _close_episode(self, outcome: str) -> None:
@@ -590,8 +590,15 @@ class TeleopApp:
             else:
                 self.writer.discard_episode()       # nothing recorded
         vals = [v for v in ep["values"] if math.isfinite(v)]
-        self.episodes.append(EpisodeSummary(ep["index"], outcome, ep["frames"], ep["min_clear"],
+        self.episodes.append(EpisodeSummary(ep["index"], outcome, ep["frames"], self._min_clearance(ep["xy"]),
                                             float(np.mean(vals)) if vals else math.nan))
+
+    def _min_clearance(self, xy: list) -> float:
+        """The episode's closest approach, over its recorded positions at once, not per step in the
+        loop; a NaN position (no estimate) counts for nothing, as in a running min from inf."""
+        clear = geometry.clearance_m(np.array(xy, dtype=np.float64).reshape(-1, 2), self.cfg.scene)
+        clear = clear[~np.isnan(clear)]
+        return float(clear.min()) if clear.size else math.inf
 
     def _record(self, obs, label, rec, value, applied, filtered, crashed) -> None:
         ep = self._ep
@@ -599,8 +606,7 @@ class TeleopApp:
         ep["t0_ms"] = ts if ep["t0_ms"] is None else ep["t0_ms"]
         now = time.perf_counter()
         state, tof = observation.record_from_log(obs)
-        xy = np.array([[obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"])]])
-        ep["min_clear"] = min(ep["min_clear"], float(geometry.clearance_m(xy, self.cfg.scene)[0]))
+        ep["xy"].append((obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"])))
         ep["values"].append(value)
         if self.writer is not None:
             self.writer.add_frame(**{

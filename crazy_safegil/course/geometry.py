@@ -128,6 +128,11 @@ def clearance_m(xy, scene: Scene, radius_m: float = DRONE_RADIUS_M) -> np.ndarra
 def in_goal(xy, scene: Scene) -> np.ndarray:
     """True where the (x, y) lies in the scene's goal box (edges included), bool [N]."""
     xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return in_goal_at(xy[:, 0], xy[:, 1], scene)
+
+
+def in_goal_at(x, y, scene: Scene):
+    """in_goal of x and y given apart: arrays (elementwise), or floats for one point (a bool, without
+    numpy's per-call cost: the teleop loop asks every step)."""
     (lx, ly), (hx, hy) = scene.goal_lo_m, scene.goal_hi_m
-    x, y = xy[:, 0], xy[:, 1]
     return (x >= lx) & (x <= hx) & (y >= ly) & (y <= hy)
