@@ -53,6 +53,14 @@ def main() -> None:
         cfg = FlyConfig(scene=scene, dmax=0.3, episodes=episodes, episode_timeout_s=20.0)
         model = RuntimeValueModel(GuidanceRuntime(gdir, scene))
         app = TeleopApp(scf.cf, cfg, ScriptedPilotDevice(scene), writer, model)
+        # The state of every step, to report CPU per phase: flying steps are the guided ones, and
+        # a median over all steps mixes them with the cheaper take-off and landing steps.
+        states, step_fn = [], app._step
+
+        def step(events):
+            step_fn(events)
+            states.append(app.state)
+        app._step = step
         cpu0, wall0 = time.process_time(), time.perf_counter()
         app.run()
         process_cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
@@ -71,6 +79,12 @@ def main() -> None:
         print(f"  loop-thread CPU per step: median {np.median(cpu):.0f} us, p99 {np.percentile(cpu, 99):.0f} us; "
               f"process CPU {1e6 * process_cpu / max(1, len(app.stats.cpu_s)):.0f} us per step "
               f"({100 * process_cpu / wall:.0f} % of one core)")
+        cpu_all, phase = np.array(app.stats.cpu_s) * 1e6, np.array(states[:len(app.stats.cpu_s)])
+        for name in ("flying", "takeoff", "landing", "idle"):
+            m = phase == name
+            if m.any():
+                print(f"  phase {name:8s}: {m.sum():6d} steps ({100 * m.mean():.0f} %), loop-thread CPU median "
+                      f"{np.median(cpu_all[m]):.0f} us, p99 {np.percentile(cpu_all[m], 99):.0f} us")
     finally:
         server.terminate()
         server.wait(5)
