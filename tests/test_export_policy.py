@@ -29,7 +29,7 @@ from crazy_safegil.train import policy as P
 def run(tmp_path_factory):
     base = tmp_path_factory.mktemp("export")
     record_scripted(base / "demo", "w11", episodes=8, seed=5)
-    P.train_run([base / "demo"], base / "run", P.TrainConfig(epochs=20, seed=0), progress=None)
+    P.train_run([base / "demo"], base / "run", P.TrainConfig(epochs=20, seed=0, val_frac=0.0), progress=None)
     return base / "run"
 
 
