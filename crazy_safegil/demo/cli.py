@@ -43,7 +43,7 @@ MAX_DEMOS = 100     # per training scene: the scripted pilot flies them all over
 
 
 def parse_demos(text: str) -> tuple[int, ...]:
-    """"2,4,8" -> (2, 4, 8): distinct counts from 1 to MAX_DEMOS, in increasing order."""
+    """The counts of --demos ("2,4,8" gives (2, 4, 8)): distinct, increasing, from 1 to MAX_DEMOS."""
     try:
         ks = tuple(int(v) for v in text.split(","))
     except ValueError:
