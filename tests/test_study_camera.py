@@ -132,3 +132,21 @@ def test_camera_actor_renders_only_moving_episodes():
     assert pol.seen == [3, 1]
     np.testing.assert_array_equal(u2[[0, 2]], u1[[0, 2]])
     np.testing.assert_allclose(u2[1], obs.features(x2[1:2], looks.take([1])).mean(), atol=1e-6)
+
+
+def test_standardised_images_do_not_depend_on_brightness_or_contrast():
+    """The camera policy's input: per-image standardisation removes the time of day and the
+    contrast (without haze, noise or clipping a look is an affine map of the clear image),
+    so two episodes' looks cannot tell their images apart; haze still changes them."""
+    from crazy_safegil.study.observe import standardise
+    x = np.array([[3.0, 40.0, 0.1], [-7.0, 120.0, -0.2]])
+    flat = lambda look: standardise(render(x, look=look).reshape(len(x), -1))  # noqa: E731
+    clear = flat(CLEAR)
+    dim = Look(np.float32(0.5), np.float32(0.6), np.float32(1e9), np.float32(0.0))
+    np.testing.assert_allclose(flat(dim), clear, atol=2e-4)
+    np.testing.assert_allclose(clear.mean(1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(clear.std(1), 1.0, atol=1e-4)
+    hazy = Look(np.float32(1.0), np.float32(1.0), np.float32(150.0), np.float32(0.0))
+    assert np.abs(flat(hazy) - clear).max() > 0.05
+    # a flat image stays finite
+    assert np.isfinite(standardise(np.full((1, 128), 0.4))).all()

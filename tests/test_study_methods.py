@@ -12,6 +12,7 @@ from crazy_safegil.reach.solver import SolverSettings
 from crazy_safegil.study import values
 from crazy_safegil.study.camera import render
 from crazy_safegil.study.methods import METHODS, parse_methods, train_method
+from crazy_safegil.study.observe import standardise
 from crazy_safegil.study.runner import StudyConfig, demo_set, make_context, run_task
 from crazy_safegil.study.stats import summarise
 
@@ -25,6 +26,15 @@ def value_files(tmp_path_factory):
     taxi = io.save(d / "taxi.npz", compute("taxi", "runway", grid=(31, 5, 21), dbar=[0.0, 0.25, 0.5],
                                           settings=SolverSettings(horizon=3.0)))
     return {"dubins": str(dub), "taxi": str(taxi)}
+
+
+def replayed_labels(expert, data):
+    """The expert's own actions along the recorded states, replayed step by step from a reset
+    (the taxi PID's integral depends on the episode so far), in `data.pairs()`'s order."""
+    expert.reset(data.states.shape[1])
+    acts = np.stack([expert.act(x) for x in data.states])
+    t, b = np.nonzero(data.alive)
+    return acts[t, b]
 
 
 @pytest.mark.parametrize("system,dmax,obs", [("dubins", 0.6, "state"), ("taxi", 0.5, "camera")])
@@ -49,10 +59,9 @@ def test_every_method_end_to_end(value_files, system, dmax, obs):
         t, b = np.nonzero(data.alive)
         d, dbar = data.d[t, b], data.dbar[t, b]
         # Every visited state is labelled with the expert's own action there (DAgger's rounds too),
-        # never with the applied, disturbed one (both experts are stateless).
+        # never with the applied, disturbed one.
         states, labels, *_ = data.pairs()
-        expert.reset(len(states))
-        np.testing.assert_allclose(labels, expert.act(states), atol=1e-6, err_msg=r["method"])
+        np.testing.assert_allclose(labels, replayed_labels(expert, data), atol=1e-6, err_msg=r["method"])
         if "dagger" not in r["method"]:
             # Algorithm 1's bookkeeping: the label is the expert's action, the system executed label + d.
             # (DAgger's last round is flown by the learner: applied = learner + d.)
@@ -88,8 +97,7 @@ def test_labels_are_the_experts_action_at_the_recorded_state(value_files, system
     x0, cond = demo_set(cfg, ctx, 0, 3, 0)
     tr = train_method("safegil", ctx, x0, np.random.default_rng(0), 0, cond)
     S, U, g, dbar, d, v = tr.data.pairs()
-    ctx.expert.reset(len(S))
-    np.testing.assert_allclose(U, ctx.expert.act(S), atol=1e-6)
+    np.testing.assert_allclose(U, replayed_labels(ctx.expert, tr.data), atol=1e-6)
     t, b = np.nonzero(tr.data.alive)
     applied = tr.data.applied[t, b]
     np.testing.assert_allclose(applied - U, d, atol=1e-9)
@@ -107,7 +115,8 @@ def test_training_images_follow_their_episode_look(value_files):
     S, U, g, *_ = r.pairs()
     f = ctx.obs.features(S, ctx.obs.take(cond, g))
     i = int(np.flatnonzero(g == 1)[0])
-    np.testing.assert_allclose(f[i], render(S[i:i + 1], look=cond.take([1]))[0].ravel(), atol=1e-6)
+    seen = standardise(render(S[i:i + 1], look=cond.take([1])).reshape(1, -1))[0]
+    np.testing.assert_allclose(f[i], seen, atol=1e-5)
     assert not np.allclose(f[i], render(S[i:i + 1], look=cond.take([0]))[0].ravel(), atol=1e-3)
 
 

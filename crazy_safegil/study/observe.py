@@ -7,12 +7,31 @@ turns the states x [B, n] of B episodes into policy inputs [B, f]. What stays fi
 an episode (a camera's look: time of day, contrast, haze, noise level) is drawn once per
 episode by `conditions`; per-step sensor noise comes from the generator the caller passes,
 so collection, training and evaluation each draw from their own seeded stream.
+
+The camera policy sees each image standardised on its own (zero mean, unit standard
+deviation over its pixels), the usual per-image normalisation of image classifiers. Why:
+a look is fixed per episode, so 2-5 demonstrations show 2-5 looks, and a policy fed raw
+pixels learned the look (brightness, contrast) instead of the runway. Measured on
+development base 901 (4 seeds, 200 starts, 5 demonstrations): BC's excursion rate 0.48
+on raw pixels, 0.09 on standardised ones, 0.07 with one clear look everywhere. Brightness
+and contrast leave a standardised image unchanged (up to clipping); haze and noise still act.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from crazy_safegil.study.camera import Camera, Look, View, sample_looks
+
+
+STD_FLOOR = 1e-3     # image units: a flat image is not blown up into noise
+
+
+def standardise(images: np.ndarray) -> np.ndarray:
+    """Each row of `images` [N, pixels] shifted to zero mean and scaled to unit standard deviation."""
+    images = np.asarray(images, np.float32)
+    mean = images.mean(1, keepdims=True)
+    std = np.maximum(images.std(1, keepdims=True), np.float32(STD_FLOOR))
+    return (images - mean) / std
 
 
 class StateObservation:
@@ -38,7 +57,7 @@ class StateObservation:
 
 
 class CameraObservation:
-    """The policy sees the camera image (rows x cols grey pixels, flattened)."""
+    """The policy sees the camera image (rows x cols grey pixels, flattened), standardised per image."""
 
     name = "camera"
 
@@ -56,9 +75,9 @@ class CameraObservation:
         return cond.take(idx)
 
     def features(self, x: np.ndarray, cond: Look, rng=None) -> np.ndarray:
-        """Images of states x [N, 3] under per-row looks `cond` ([N] arrays): [N, rows * cols]."""
+        """Standardised images of states x [N, 3] under per-row looks `cond` ([N] arrays): [N, rows * cols]."""
         x = np.asarray(x).reshape(-1, 3)
-        return View(self.cam, cond, x.shape[0]).render(x, rng).reshape(x.shape[0], -1)
+        return standardise(View(self.cam, cond, x.shape[0]).render(x, rng).reshape(x.shape[0], -1))
 
     def actor(self, policy, cond: Look, rng):
         """A rollout actor for the episodes of `cond`: renders each step's states, then acts.
@@ -76,7 +95,7 @@ class CameraObservation:
             else:
                 moved = np.flatnonzero((x != last_x).any(1))
             if len(moved):
-                last_u[moved] = policy.act(view.render(x[moved], rng, moved).reshape(len(moved), -1))
+                last_u[moved] = policy.act(standardise(view.render(x[moved], rng, moved).reshape(len(moved), -1)))
             last_x = x.copy()
             return last_u.copy()
         return act

@@ -200,19 +200,26 @@ def value_hist(result: dict, path: Path) -> None:
 
 def camera_samples(cam_cfg: dict, path: Path) -> None:
     """Sample camera images: states across the runway in clear light at a high resolution
-    (what the camera looks at), the same at the policy's resolution, and under sampled looks."""
+    (what the camera looks at), the same at the policy's resolution, under sampled looks,
+    and those standardised per image (what the policy is fed)."""
     from crazy_safegil.study.camera import Camera, render, sample_looks
+    from crazy_safegil.study.observe import standardise
     plt = _plt()
     cam = Camera(**{k: v for k, v in cam_cfg.items() if k != "observation"})
     states = np.array([[0.0, 0.0, 0.0], [4.0, 20.0, 0.0], [-4.0, 20.0, 0.0], [8.5, 40.0, 0.1],
                        [0.0, 60.0, 0.3], [-6.0, 80.0, -0.3]])
     looks = sample_looks(len(states), np.random.default_rng(0))
+    looked = render(states, cam, looks, np.random.default_rng(1))
+    flat = standardise(looked.reshape(len(states), -1))
+    # shown at +-2.5 standard deviations around mid-grey
+    fed = np.clip(0.5 + flat.reshape(looked.shape) / 5.0, 0.0, 1.0)
     rows = [("clear, 12x finer", render(states, Camera(rows=cam.rows * 6, cols=cam.cols * 6, supersample=1,
                                                           hfov_deg=cam.hfov_deg, pitch_deg=cam.pitch_deg,
                                                           height_m=cam.height_m))),
             (f"clear, {cam.rows}x{cam.cols}", render(states, cam)),
-            (f"sampled looks, {cam.rows}x{cam.cols}", render(states, cam, looks, np.random.default_rng(1)))]
-    fig, axes = plt.subplots(3, len(states), figsize=(2.2 * len(states), 4.6))
+            (f"sampled looks, {cam.rows}x{cam.cols}", looked),
+            ("standardised (policy input)", fed)]
+    fig, axes = plt.subplots(len(rows), len(states), figsize=(2.2 * len(states), 6.0))
     for i, (label, imgs) in enumerate(rows):
         for j, im in enumerate(imgs):
             ax = axes[i, j]
@@ -221,7 +228,7 @@ def camera_samples(cam_cfg: dict, path: Path) -> None:
             if i == 0:
                 ax.set_title(f"px {states[j, 0]:g} m, py {states[j, 1]:g} m,\nheading {states[j, 2]:g} rad",
                              fontsize=7)
-            if i == 2:
+            if i == len(rows) - 1:
                 ax.set_xlabel(f"b {looks.brightness[j]:.2f} c {looks.contrast[j]:.2f}\n"
                               f"vis {looks.visibility_m[j]:.0f} m n {looks.noise[j]:.3f}", fontsize=6)
         axes[i, 0].set_ylabel(label, fontsize=7)
