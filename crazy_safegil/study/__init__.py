@@ -1,7 +1,7 @@
 """The simulated studies of SAFE-GIL (sections V-A navigation, V-B taxiing).
 
     envs      batched Dubins course and taxi runway (dynamics, failure, goal, cost)
-    experts   the MPC (navigation) and PD (taxiing) experts, acting on the true state
+    experts   the MPC (navigation) and PID (taxiing) experts, acting on the true state
     camera    the taxi study's nose camera: batched pinhole rendering of the runway
     observe   what the imitator sees: the state, or the camera image
     values    the study's value function via the reach engine, cached by content hash
