@@ -185,8 +185,8 @@ class ScriptedPilotDevice:
         vx, vy = obs.get("sim.vx", obs["stateEstimate.vx"]), obs.get("sim.vy", obs["stateEstimate.vy"])
         if not all(math.isfinite(v) for v in (x, y, vx, vy)):
             return PilotFrame()
-        roll, pitch = self.pilot.command(x, y, vx, vy)
-        return PilotFrame(Sticks(roll_deg=roll, pitch_deg=pitch), label_deg=self.pilot.intent(x, y, vx, vy))
+        (roll, pitch), intent = self.pilot.command_and_intent(x, y, vx, vy)
+        return PilotFrame(Sticks(roll_deg=roll, pitch_deg=pitch), label_deg=intent)
 
 
 def make_pilot(kind: str, scene: Scene, seed: int, mapping: Mapping | None, wait_for_pad_s: float = 2.0):

@@ -146,6 +146,8 @@ class ScriptedPilot:
                             f"(clear of obstacles by {style.hard_clearance_m} m); widen the gaps or move the goal")
         self.rng = np.random.default_rng(seed)
         self._normals = DrawnAhead(self.rng.standard_normal)    # the stick noise; nothing else draws from rng
+        # What the pilot saw, (x, y, vx, vy, desired velocity there): the desired velocity is taken
+        # when a state is seen, so the delayed command reuses it instead of computing it again.
         self._seen: collections.deque = collections.deque(maxlen=max(1, round(style.reaction_s / period_s)) + 1)
         # Python floats, not numpy arrays: the pilot's step is a few dozen operations on pairs, and
         # numpy's per-call cost on [2] arrays was most of the teleop loop's time in the pilot.
@@ -176,14 +178,22 @@ class ScriptedPilot:
     def command(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
         """The stick the pilot moves this period (cflib `send_setpoint` sense, deg): its intent
         at what it saw `reaction_s` ago, plus the slowly varying stick error."""
+        return self.command_and_intent(x, y, vx, vy)[0]
+
+    def command_and_intent(self, x: float, y: float, vx: float, vy: float
+                           ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(command(x, y, vx, vy), intent(x, y, vx, vy)), the same numbers, with one desired-velocity
+        look-up instead of two: the desired velocity at this state is kept with it, and used again
+        when the delayed command reaches it (the teleop loop's step asks for both)."""
         s = self.style
-        self._seen.append((x, y, vx, vy))
-        x, y, vx, vy = self._seen[0]          # what the pilot saw reaction_s ago
+        v_now = self.desired_velocity(x, y)
+        self._seen.append((x, y, vx, vy, v_now))
+        _, _, vx_seen, vy_seen, v_seen = self._seen[0]       # what the pilot saw reaction_s ago
         a = self.period_s / s.noise_tau_s
         scale = s.stick_noise_deg * math.sqrt(2 / a)
         (z0, z1), (n0, n1) = self._normals.take(2), self._noise
         self._noise = (n0 + a * (scale * z0 - n0), n1 + a * (scale * z1 - n1))
-        return self._lean(self.desired_velocity(x, y), vx, vy, self._noise)
+        return self._lean(v_seen, vx_seen, vy_seen, self._noise), self._lean(v_now, vx, vy, (0.0, 0.0))
 
     def _lean(self, v_des, vx: float, vy: float, noise) -> tuple[float, float]:
         s = self.style

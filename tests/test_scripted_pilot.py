@@ -52,3 +52,18 @@ def test_the_route_leads_into_the_goal_box_not_to_its_edge():
     for xy in ((lx - 0.1, ly - 0.1), (lx - 0.15, ly + 0.05), (lx + 0.05, ly - 0.15), (lx - 0.2, 0.0)):
         cx, cy = route.carrot(xy, style.lookahead_m)
         assert lx + inset <= cx <= hx - inset and ly + inset <= cy <= hy - inset, (xy, (cx, cy))
+
+
+def test_command_and_intent_are_command_then_intent():
+    # The teleop step asks for both with one desired-velocity look-up (kept with each seen state):
+    # the same numbers as command() then intent(), step by step, reaction delay and noise included.
+    from crazy_safegil.teleop.scripted import ScriptedPilot
+
+    scene = load_scene("w22")
+    both, apart = ScriptedPilot(scene, seed=4), ScriptedPilot(scene, seed=4)
+    rng = np.random.default_rng(1)
+    lo, hi = np.array(scene.arena_lo_m), np.array(scene.arena_hi_m)
+    for _ in range(300):
+        x, y = (lo + (hi - lo) * rng.random(2)).tolist()
+        vx, vy = rng.uniform(-1, 1, 2).tolist()
+        assert both.command_and_intent(x, y, vx, vy) == (apart.command(x, y, vx, vy), apart.intent(x, y, vx, vy))
