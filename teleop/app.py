@@ -36,7 +36,7 @@ import numpy as np
 from crazy_safegil import validate
 from crazy_safegil.collect.filter import LeastRestrictiveFilter
 from crazy_safegil.collect.noise import ZeroSource
-from crazy_safegil.collect.safegil import SafeGILSource, check_dmax, guided_action
+from crazy_safegil.collect.safegil import SafeGILSource, check_dmax, guided_action_one
 from crazy_safegil.course import frames, geometry
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.dataset import observation
@@ -394,27 +394,30 @@ class TeleopApp:
         self.z_target = min(Z_MAX_M, max(Z_MIN_M, self.z_target + frame.sticks.climb_m_s * dt))
         lim = self.cfg.max_angle_deg
         p_roll, p_pitch = _clip(roll_cmd, lim), _clip(pitch_cmd, lim)
-        pilot = np.array([p_roll, p_pitch], dtype=np.float64)
+        # Python floats, not [2] and [4] arrays: numpy's per-call cost was most of this step's CPU
+        # (guided_action_one gives guided_action's numbers for one state).
+        pilot = (p_roll, p_pitch)
         # Algorithm 1 stores (x, pi*(x)): the expert's own command, never pilot + disturbance.
-        label = pilot if frame.label_deg is None else np.array([_clip(v, lim) for v in frame.label_deg], np.float64)
-        x4 = np.array([obs["stateEstimate.x"], obs["stateEstimate.y"], obs["stateEstimate.vx"],
-                       obs["stateEstimate.vy"]], dtype=np.float64)
+        label = pilot if frame.label_deg is None else tuple(_clip(float(v), lim) for v in frame.label_deg)
+        x4 = (obs["stateEstimate.x"], obs["stateEstimate.y"], obs["stateEstimate.vx"], obs["stateEstimate.vy"])
         source = self._guided if (self.guidance_on and self._guided is not None) else self._unguided
-        applied, rec = guided_action(x4, pilot, source, self._draws, value_model=self.model, value_dbar=0.0)
+        applied, rec = guided_action_one(x4, pilot, source, self._draws, value_model=self.model, value_dbar=0.0)
         value = float(rec.value)
         filtered = False
-        if self._filter is not None:
-            # The last resort decides on the V just recorded: V(x; dbar) when guided, V(x; 0) when not.
-            safe, engaged = self._filter(x4[None], pilot[None], value=np.array([value]))
+        # The last resort decides on the V just recorded: V(x; dbar) when guided, V(x; 0) when not
+        # (asked on arrays only where it engages: not engaged, it leaves the action as it is).
+        if self._filter is not None and self._filter.engages_one(value):
+            safe, engaged = self._filter(np.array([x4], np.float64), np.array([pilot], np.float64),
+                                         value=np.array([value]))
             if engaged[0]:
                 filtered = True
-                applied = safe[0].copy()
-                rec.d[:] = 0.0
-        a_roll, a_pitch = (_clip(v, lim) for v in applied.tolist())
+                applied = safe[0].tolist()
+                rec.d = [0.0] * len(rec.d)
+        a_roll, a_pitch = (_clip(float(v), lim) for v in applied)
         if not (math.isfinite(a_roll) and math.isfinite(a_pitch)):
             # Something downstream of the pilot gave NaN: fly the pilot (already clipped), not level.
             a_roll, a_pitch = (p_roll, p_pitch) if math.isfinite(p_roll) and math.isfinite(p_pitch) else (0.0, 0.0)
-        applied = np.array([a_roll, a_pitch], dtype=np.float64)
+        applied = (a_roll, a_pitch)
         # With on-board guidance the drone adds d* itself: it gets the pilot's command.
         if self.onboard is not None:
             self._send(p_roll, p_pitch, yaw_cmd, self.z_target)

@@ -9,6 +9,7 @@ state. Non-finite input or network output gives zero disturbance and NaN value (
 from __future__ import annotations
 
 import math
+from array import array
 from types import SimpleNamespace
 
 import numpy as np
@@ -52,13 +53,23 @@ class RuntimeValueModel:
         return self._result
 
     def _evaluate_one(self, x, dbar):
-        """_evaluate of one state in Python floats (the 100 Hz loop: see GuidanceRuntime.disturbance_one)."""
-        rt = self.runtime
-        x32, b32 = np.asarray(x, dtype=np.float32).reshape(4), np.asarray(dbar, dtype=np.float32).reshape(1)
-        key = x32.tobytes() + b32.tobytes()        # bytes: a NaN state is the same state again
+        """_evaluate of one state given as arrays: evaluate_one's floats as [1, 2] and [1] float32."""
+        d_roll, d_pitch, v = self.evaluate_one(np.asarray(x, dtype=np.float32).reshape(4).tolist(),
+                                               np.asarray(dbar, dtype=np.float32).item())
+        return np.array([[d_roll, d_pitch]], dtype=np.float32), np.array([v], dtype=np.float32)
+
+    def evaluate_one(self, x, dbar: float) -> tuple[float, float, float]:
+        """(d_roll deg, d_pitch deg, V m) at one state x = (x, y, vx, vy) (m, m/s) and dbar, as Python
+        floats rounded to float32: the numbers optimal_disturbance and value give for it (the 100 Hz
+        loop's path, collect.safegil.guided_action_one; numpy's per-call cost on [1, n] arrays is
+        several times the network's, see GuidanceRuntime.disturbance_one)."""
+        # The network's float32 inputs, rounded as numpy's astype rounds (a C cast).
+        inputs = array("f", (*x, dbar))
+        key = inputs.tobytes()                 # bytes: a NaN state is the same state again
         if key == self._key:
             return self._result
-        state, b = x32.tolist(), b32.item()
+        rt = self.runtime
+        *state, b = inputs.tolist()
         d_roll = d_pitch = 0.0
         v = math.nan
         if all(math.isfinite(s) for s in (*state, b)):
@@ -71,7 +82,7 @@ class RuntimeValueModel:
         else:
             rt.invalid_inputs += 1
         self._key = key
-        self._result = (np.array([[d_roll, d_pitch]], dtype=np.float32), np.array([v], dtype=np.float32))
+        self._result = tuple(array("f", (d_roll, d_pitch, v)).tolist())    # float32, as the array path stores them
         return self._result
 
     def optimal_disturbance(self, x, dbar):

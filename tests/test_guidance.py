@@ -92,6 +92,35 @@ def test_the_loops_one_state_path_is_the_batch_path(coarse_guidance):
         (batch.runtime.invalid_inputs, batch.runtime.clamped_inputs) and one.runtime.invalid_inputs == 8
 
 
+def test_the_loops_float_step_is_guided_action(coarse_guidance):
+    # The teleop step runs Algorithm 1 in Python floats (guided_action_one): the applied command,
+    # d, dbar and V of guided_action on arrays, bit for bit (signed zeros and NaN included), guided,
+    # at dmax 0 and unguided with V recorded, with the same draws and the same counts.
+    from crazy_safegil.collect import SafeGILSource, ZeroSource, guided_action
+    from crazy_safegil.collect.safegil import guided_action_one
+    from crazy_safegil.teleop.draws import UniformAhead
+    from crazy_safegil.teleop.guidance_model import RuntimeValueModel
+
+    def bits(*values):
+        return b"".join(np.asarray(v, dtype=np.float64).tobytes() for v in values)
+
+    rng = np.random.default_rng(8)
+    states = rng.uniform([-2, -3, -3, -3], [7, 3, 3, 3], (300, 4))
+    states[::40, 2] = np.nan
+    pilot = rng.uniform(-15, 15, (300, 2))
+    for dmax, guided in ((0.3, True), (0.0, True), (0.3, False)):
+        one, arrays = (RuntimeValueModel(GuidanceRuntime(coarse_guidance)) for _ in range(2))
+        src_one, src_arr = (SafeGILSource(m, dmax) if guided else ZeroSource() for m in (one, arrays))
+        draws_one, draws_arr = UniformAhead(np.random.default_rng(3)), UniformAhead(np.random.default_rng(3))
+        for k in range(300):
+            a1, r1 = guided_action_one(tuple(states[k].tolist()), tuple(pilot[k].tolist()), src_one, draws_one,
+                                       value_model=one)
+            a2, r2 = guided_action(states[k], pilot[k], src_arr, draws_arr, value_model=arrays)
+            assert bits(a1, r1.d, r1.dbar, r1.value) == bits(a2, r2.d, r2.dbar, r2.value), (dmax, guided, k)
+        assert (one.runtime.invalid_inputs, one.runtime.clamped_inputs) == \
+            (arrays.runtime.invalid_inputs, arrays.runtime.clamped_inputs)
+
+
 def test_model_of_another_scene_refuses_to_load(coarse_guidance):
     with pytest.raises(GuidanceError, match="built for scene 'w22'"):
         GuidanceRuntime(coarse_guidance, load_scene("w11"))

@@ -42,6 +42,10 @@ class LeastRestrictiveFilter:
         """Where a value V (m) is too close to failure: V < eps, bool [B] (NaN: False)."""
         return np.asarray(value) < self.eps
 
+    def engages_one(self, value: float) -> bool:
+        """engages() of one float V (m), without numpy (the teleop loop asks every step)."""
+        return float(value) < self.eps
+
     def __call__(self, x: np.ndarray, u: np.ndarray, value: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
         """(filtered actions [B, m], engaged [B]) for states x [B, n] and actions u [B, m].

@@ -26,6 +26,10 @@ class ZeroSource:
         n, m = action.shape
         return np.zeros((n, m)), np.zeros(n), None
 
+    def sample_one(self, x, action, rng):
+        """sample() of one state in Python floats (collect.safegil.guided_action_one)."""
+        return [0.0] * len(action), 0.0, None
+
 
 class UniformSource:
     """d ~ U(-half_width, half_width) per input (control units); dbar records half_width."""

@@ -17,6 +17,7 @@ control bound of 1 rad/s and d_scale 1, dmax = 0.6 means |d| <= 0.6 rad/s.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -55,7 +56,8 @@ def _like(a: np.ndarray, ref):
 class StepRecord:
     """What Algorithm 1 stores next to (x, pi*(x)) at one step.
     Shapes: dbar [B] (or scalar for one state), d [B, m] (or [m]), value [B] (or scalar;
-    NaN when no value model was available). d is in control units; dbar dimensionless."""
+    NaN when no value model was available); guided_action_one's: floats, d a list of m floats.
+    d is in control units; dbar dimensionless."""
     dbar: np.ndarray
     d: np.ndarray
     value: np.ndarray
@@ -113,6 +115,7 @@ class SafeGILSource:
         if d_scale is None:
             d_scale = getattr(getattr(model, "system", None), "d_scale", None)
         self.d_scale = None if d_scale is None else np.atleast_1d(np.asarray(d_scale, np.float64))
+        self._d_scale_list = None if self.d_scale is None else self.d_scale.tolist()
 
     def sample(self, x, action, rng):
         dbar = rng.uniform(0.0, self.dmax, size=x.shape[0])
@@ -124,6 +127,25 @@ class SafeGILSource:
         d = np.minimum(np.maximum(d, -bound), bound)
         v = to_numpy(self.model.value(x32, dbar32)).reshape(-1)
         return d, dbar, v
+
+    def sample_one(self, x, action, rng):
+        """sample() of one state in Python floats: (d, a list of m floats; dbar; V), the same numbers.
+
+        The value model's `evaluate_one(x, dbar) -> (d_1..d_m, V)` (floats rounded to float32, as its
+        array methods return them) is asked when it has one; any other model goes through sample()
+        on [1, n] arrays. For a loop that calls it every tick: numpy's per-call cost on [1, n]
+        arrays was most of Algorithm 1's time in the teleop step."""
+        one = getattr(self.model, "evaluate_one", None)
+        if one is None:
+            d, dbar, v = self.sample(np.asarray(x, np.float64).reshape(1, -1), np.asarray(action, np.float64)
+                                     .reshape(1, -1), rng)
+            return d[0].tolist(), float(dbar[0]), float(v[0])
+        dbar = float(rng.uniform(0.0, self.dmax))          # the one draw sample() takes for one state
+        *d, v = one(x, dbar)
+        scales = [1.0] if self._d_scale_list is None else self._d_scale_list
+        scales = scales * len(d) if len(scales) == 1 else scales         # numpy's broadcast of [1] over m
+        # sample()'s clip to the bound, np.minimum(np.maximum(d, -bound), bound).
+        return [_clip_as_numpy(di, dbar * s) for di, s in zip(d, scales, strict=True)], dbar, v
 
 
 def guided_action(x, expert_action, source: DisturbanceSource, rng: np.random.Generator,
@@ -151,6 +173,43 @@ def guided_action(x, expert_action, source: DisturbanceSource, rng: np.random.Ge
         rec = StepRecord(np.asarray(dbar[0]), d[0], np.asarray(v.reshape(-1)[0]))
         return _like(applied[0], expert_action), rec
     return _like(applied, expert_action), StepRecord(dbar, d, v.reshape(-1))
+
+
+def guided_action_one(x, expert_action, source: DisturbanceSource, rng: np.random.Generator,
+                      value_model: ValueModel | None = None, value_dbar: float = 0.0):
+    """guided_action for one state in Python floats, for a loop that calls it every tick: (applied,
+    a list of m floats; StepRecord with float dbar, d a list of m floats, float value), the numbers
+    guided_action gives for that state, bit for bit.
+
+    x: n floats (state units); expert_action: pi*(x), m floats. A source with `sample_one(x, action,
+    rng)` (SafeGILSource, ZeroSource) is asked in floats; any other goes through guided_action on
+    [n] arrays. The value V(x; value_dbar) of a source without one comes from value_model's
+    `evaluate_one` when it has one."""
+    sample_one = getattr(source, "sample_one", None)
+    if sample_one is None:
+        applied, rec = guided_action(np.asarray(x, np.float64), np.asarray(expert_action, np.float64), source, rng,
+                                     value_model, value_dbar)
+        return applied.tolist(), StepRecord(float(rec.dbar), rec.d.tolist(), float(rec.value))
+    d, dbar, v = sample_one(x, expert_action, rng)
+    if v is None:
+        if value_model is None:
+            v = math.nan
+        elif hasattr(value_model, "evaluate_one"):
+            v = value_model.evaluate_one(x, value_dbar)[-1]
+        else:
+            v = float(to_numpy(value_model.value(np.asarray(x, np.float64).astype(np.float32).reshape(1, -1),
+                                                 np.full(1, value_dbar, np.float32))).reshape(-1)[0])
+    applied = [u + di for u, di in zip(expert_action, d, strict=True)]
+    return applied, StepRecord(dbar, d, v)
+
+
+def _clip_as_numpy(v: float, bound: float) -> float:
+    """np.minimum(np.maximum(v, -bound), bound) of floats, as numpy gives it: a NaN operand gives NaN,
+    and of two equal operands the second comes back (with dbar = 0, d = -0.0 clips to +0.0; Python's
+    min and max would keep the first)."""
+    lo = -bound
+    v = v if (v > lo or v != v) else lo
+    return v if (v < bound or v != v) else bound
 
 
 def safegil_action(x, expert_action, model: ValueModel, dmax: float, rng: np.random.Generator):
