@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +86,7 @@ class CostToGo:
         self.cost = cost_to_go(goal, blocked, penalty)
         self._next = self._descent_moves()
         self._tables: dict[int, np.ndarray] = {}
+        self._lookups: dict[int, array] = {}
 
     def cell(self, xy) -> tuple[int, int]:
         # Python floats, not numpy: this runs twice per 100 Hz step (round() rounds half to even, as np.round).
@@ -99,7 +101,13 @@ class CostToGo:
     def carrot_xy(self, xy, distance_m: float) -> tuple[float, float]:
         """carrot() as Python floats, for the pilot's 100 Hz step (the same arithmetic as lo + res * cell)."""
         i, j = self.cell(xy)
-        i, j = divmod(int(self._carrot_cells(max(1, int(distance_m / self.res)))[i * self.shape[1] + j]), self.shape[1])
+        steps = max(1, int(distance_m / self.res))
+        lookup = self._lookups.get(steps)
+        if lookup is None:
+            # The table as a C array of Python-int elements: indexing an ndarray makes a numpy scalar,
+            # several times the cost of the rest of this look-up after the loop's 10 ms sleep.
+            lookup = self._lookups[steps] = array("q", self._carrot_cells(steps).astype(np.int64).tobytes())
+        i, j = divmod(lookup[i * self.shape[1] + j], self.shape[1])
         return self._lo[0] + self.res * i, self._lo[1] + self.res * j
 
     def _carrot_cells(self, steps: int) -> np.ndarray:
@@ -161,11 +169,12 @@ class ScriptedPilot:
     def desired_velocity(self, x: float, y: float) -> tuple[float, float]:
         cx, cy = self.route.carrot_xy((x, y), self.style.lookahead_m)
         dx, dy = cx - x, cy - y
-        # np.hypot, not math.hypot: libm's hypot, which need not round as CPython's own does.
-        dist = float(np.hypot(dx, dy))
+        # libm's hypot, as np.hypot computes it (math.hypot is CPython's own, which need not round
+        # the same): abs() of a complex calls hypot() for finite parts, without numpy's per-call cost.
+        dist = abs(complex(dx, dy))
         if dist < 1e-6:
             dx, dy = self._goal[0] - x, self._goal[1] - y
-            dist = float(np.hypot(dx, dy)) + 1e-6
+            dist = abs(complex(dx, dy)) + 1e-6
         return dx / dist * self.style.cruise_m_s, dy / dist * self.style.cruise_m_s
 
     def intent(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:

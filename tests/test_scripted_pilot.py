@@ -67,3 +67,23 @@ def test_command_and_intent_are_command_then_intent():
         x, y = (lo + (hi - lo) * rng.random(2)).tolist()
         vx, vy = rng.uniform(-1, 1, 2).tolist()
         assert both.command_and_intent(x, y, vx, vy) == (apart.command(x, y, vx, vy), apart.intent(x, y, vx, vy))
+
+
+def test_desired_velocity_is_the_numpy_reference():
+    # desired_velocity runs on Python floats (a C-array table look-up, libm's hypot through abs() of a
+    # complex): the numbers of the numpy formulation, carrot() and np.hypot, bit for bit.
+    from crazy_safegil.teleop.scripted import ScriptedPilot
+
+    scene = load_scene("w22")
+    pilot = ScriptedPilot(scene)
+    rng = np.random.default_rng(2)
+    lo, hi = np.array(scene.arena_lo_m), np.array(scene.arena_hi_m)
+    for x, y in (lo + (hi - lo) * rng.random((2000, 2))).tolist() + [tuple(scene.goal_center_m)]:
+        c = pilot.route.carrot((x, y), pilot.style.lookahead_m)
+        dx, dy = c[0] - x, c[1] - y
+        dist = np.hypot(dx, dy)
+        if dist < 1e-6:
+            dx, dy = scene.goal_center_m[0] - x, scene.goal_center_m[1] - y
+            dist = np.hypot(dx, dy) + 1e-6
+        ref = (float(dx / dist * pilot.style.cruise_m_s), float(dy / dist * pilot.style.cruise_m_s))
+        assert pilot.desired_velocity(x, y) == ref, (x, y)
