@@ -18,6 +18,11 @@ which is what `rerun rrd stats` counts as optimal (it warns when a recording hol
 2x and 200 chunks more than its lower bound). A cleared `world/episode_NNNNNN` after its last
 frame hides the episode's drone once it is over. The live viewer gets the same columns every
 LIVE_EVERY frames instead.
+
+The loop's thread only appends each frame to the episode's lists: building and sending the
+columns (20-55 ms for an episode, a stalled loop when it ran there) happens on the view's own
+thread (teleop/offthread.py), which gets the finished episode's lists (the live viewer: copies).
+An error in a send is raised by the next call.
 """
 from __future__ import annotations
 
@@ -29,6 +34,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from crazy_safegil.course.scene import Scene
+from crazy_safegil.teleop.offthread import CallQueue
 
 TOF_FOV_DEG = 45.0
 LIVE_EVERY = 10              # frames per batch to a live viewer (10 Hz at 100 Hz)
@@ -90,6 +96,7 @@ class FlightView:
         self._rows: list[tuple] = []
         self._series: dict[str, list[float]] = {}
         self._live_sent = 0
+        self._sends = CallQueue("rerun-view")     # every rerun call after the scene: set_time is per thread
 
     def _streams(self):
         return [s for s in (self.rec, self.live) if s is not None]
@@ -125,37 +132,50 @@ class FlightView:
             if len(values) < k + 1:
                 values.append(math.nan)
         if self.live is not None and k + 1 - self._live_sent >= LIVE_EVERY:
-            self._send(self.live, self._live_sent, live=True)
+            # Copies: the loop goes on appending to the episode's lists while the thread sends.
+            self._sends.put(self._send, self.live, self._episode, list(self._rows),
+                            {name: values[self._live_sent:] for name, values in self._series.items()},
+                            self._live_sent, True)
             self._live_sent = k + 1
 
     def end_episode(self) -> None:
-        """Send the open episode's frames, then clear its 3D entities after its last frame."""
+        """Send the open episode's frames, then clear its 3D entities after its last frame (queued:
+        the view's thread sends them)."""
         if self._episode is None:
+            self._sends.raise_error()
             return
         if self._rows:
-            self._send(self.rec, 0, live=False)
-            if self.live is not None and self._live_sent < len(self._rows):
-                self._send(self.live, self._live_sent, live=True)
-            frame, t_s = self._rows[-1][:2]
-            ep = f"episode_{self._episode:06d}"
-            for stream in self._streams():
-                stream.set_time("flight_time", duration=t_s + 1.0 / 100)
-                stream.set_time("episode", sequence=self._episode + 1)
-                stream.set_time("frame", sequence=int(frame) + 1)
-                stream.log(f"world/{ep}", rr.Clear(recursive=True))
+            self._sends.put(self._send_episode, self._episode, self._rows, self._series, self._live_sent)
         self._episode, self._rows, self._series, self._live_sent = None, [], {}, 0
 
-    def _send(self, rec: rr.RecordingStream, start: int, live: bool) -> None:
-        """Frames start.. of the open episode as columns (one chunk per entity)."""
-        a = np.array(self._rows[start:], dtype=np.float64)
+    def _send_episode(self, episode: int, rows: list[tuple], series: dict[str, list[float]], live_sent: int) -> None:
+        """The view's thread: a finished episode's frames to the file (and the rest of them to a live
+        viewer), then the clear of its 3D entities after its last frame."""
+        self._send(self.rec, episode, rows, series, 0, False)
+        if self.live is not None and live_sent < len(rows):
+            self._send(self.live, episode, rows, {name: values[live_sent:] for name, values in series.items()},
+                       live_sent, True)
+        frame, t_s = rows[-1][:2]
+        ep = f"episode_{episode:06d}"
+        for stream in self._streams():
+            stream.set_time("flight_time", duration=t_s + 1.0 / 100)
+            stream.set_time("episode", sequence=episode + 1)
+            stream.set_time("frame", sequence=int(frame) + 1)
+            stream.log(f"world/{ep}", rr.Clear(recursive=True))
+
+    def _send(self, rec: rr.RecordingStream, episode: int, rows: list[tuple], series: dict[str, list[float]],
+              start: int, live: bool) -> None:
+        """The view's thread: frames start.. of an episode's rows as columns (one chunk per entity);
+        series holds the series values from frame start on."""
+        a = np.array(rows[start:], dtype=np.float64)
         n = len(a)
-        ep = f"episode_{self._episode:06d}"
+        ep = f"episode_{episode:06d}"
         frame, t, xyz, yaw = a[:, 0].astype(np.int64), a[:, 1], a[:, 2:5], np.radians(a[:, 5])
         tof_m, d = a[:, 6:14] / 1000.0, a[:, 14:16]
 
         def times(mask=slice(None)):
             return [rr.TimeColumn("flight_time", duration=t[mask]),
-                    rr.TimeColumn("episode", sequence=np.full(len(t[mask]), self._episode)),
+                    rr.TimeColumn("episode", sequence=np.full(len(t[mask]), episode)),
                     rr.TimeColumn("frame", sequence=frame[mask])]
 
         quat = np.stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
@@ -179,12 +199,12 @@ class FlightView:
         rr.send_columns(f"tof/{ep}", times(), rr.Scalars.columns(scalars=tof_m.reshape(-1)).partition([zones] * n),
                         recording=rec)
         # The whole path at the episode's first frame (live: the path so far, at the newest frame).
-        path = np.array(self._rows, dtype=np.float64)[:, 2:5] if live else xyz
+        path = np.array(rows, dtype=np.float64)[:, 2:5] if live else xyz
         first = slice(n - 1, n) if live else slice(0, 1)
         rr.send_columns(f"world/{ep}/path", times(first), rr.LineStrips3D.columns(
             strips=[path], colors=[BLUE]), recording=rec)
-        for name, values in self._series.items():
-            v = np.array(values[start:], dtype=np.float64)
+        for name, values in series.items():
+            v = np.array(values, dtype=np.float64)
             ok = np.isfinite(v)
             if not ok.any():
                 continue
@@ -196,6 +216,7 @@ class FlightView:
 
     def close(self) -> None:
         self.end_episode()
+        self._sends.drain()
         for stream in self._streams():
             stream.flush()
             stream.disconnect()
