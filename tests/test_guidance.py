@@ -92,6 +92,37 @@ def test_the_loops_one_state_path_is_the_batch_path(coarse_guidance):
         (batch.runtime.invalid_inputs, batch.runtime.clamped_inputs) and one.runtime.invalid_inputs == 8
 
 
+@pytest.mark.parametrize("hidden", [(64, 64, 64), (8, 1), (1,), (5, 3)])
+def test_the_loops_trimmed_graph_gives_the_batch_numbers(coarse_guidance, tmp_path, hidden):
+    # disturbance_one runs the graph less its batch-size bookkeeping (the Expand of the output
+    # weight): d* and V of the batch path bit for bit, narrow layers (width 1) included.
+    import shutil
+
+    import torch
+
+    from crazy_safegil.guidance.build import export_onnx
+    from crazy_safegil.guidance.network import ValueNet
+
+    model_dir = tmp_path / "g"
+    shutil.copytree(coarse_guidance, model_dir)
+    rt0 = GuidanceRuntime(coarse_guidance)
+    torch.manual_seed(sum(hidden))
+    export_onnx(ValueNet(np.append(rt0.lo, 0.0), np.append(rt0.hi, rt0.dbar_max), hidden, 0.7), model_dir /
+                "value_net.onnx")
+    rt = GuidanceRuntime(model_dir)
+    # The trimmed graph is in use where its outputs are the batch path's; with a last hidden layer of
+    # width 1 onnxruntime optimizes it otherwise (the last bit differs), and the load check keeps it whole.
+    assert (rt._session_one is not rt.session) == (hidden[-1] > 1)
+    rng = np.random.default_rng(4)
+    states = rng.uniform([-2, -3, -3, -3], [7, 3, 3, 3], (300, 4)).astype(np.float32)
+    dbar = rng.uniform(0.0, 0.5, 300).astype(np.float32)
+    d_batch, v_batch = rt.disturbance_batch(states, dbar)
+    for k in range(300):
+        d_roll, d_pitch, v = rt.disturbance_one(*states[k].tolist(), float(dbar[k]))
+        assert np.float32(v).tobytes() == v_batch[k].tobytes(), (hidden, k)
+        assert np.array([d_roll, d_pitch], np.float32).tobytes() == d_batch[k].astype(np.float32).tobytes(), k
+
+
 def test_the_loops_float_step_is_guided_action(coarse_guidance):
     # The teleop step runs Algorithm 1 in Python floats (guided_action_one): the applied command,
     # d, dbar and V of guided_action on arrays, bit for bit (signed zeros and NaN included), guided,

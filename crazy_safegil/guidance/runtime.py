@@ -146,29 +146,53 @@ class GuidanceRuntime:
         self.invalid_inputs = 0
         self.clamped_inputs = 0
         self._probe()
-        self._bind_one()
+        self._bind_one(model, opts)
 
-    def _bind_one(self) -> None:
+    def _bind_one(self, model: Path, opts) -> None:
         """disturbance_one's evaluation: the session's input and outputs bound once to fixed arrays
         (io_binding), so a run allocates nothing and touches less cold memory after the loop's 10 ms
-        sleep (about 50 us a call less on the benchmark machine). The same session, graph and
-        kernels as evaluate(), so the same numbers bit for bit. (A second session with the batch
-        fixed at 1 saves 15 us more, but onnxruntime then folds and fuses the graph differently:
-        with a last hidden layer of width 1 its gradient differed in the last bit.)"""
-        v, g = self.session.run(None, {"inputs": self._one})     # the output shapes of one state
-        self._v_one, self._g_one = np.zeros_like(v), np.zeros_like(g)
-        bind = self.session.io_binding()
-        bind.bind_cpu_input("inputs", self._one)                 # by reference: disturbance_one fills _one
-        for out, arr in zip(self.session.get_outputs(), (self._v_one, self._g_one)):
-            bind.bind_output(out.name, "cpu", 0, arr.dtype, list(arr.shape), arr.ctypes.data)
-        self._binding_one = bind
+        sleep (about 50 us a call less on the benchmark machine). The same graph and kernels as
+        evaluate(), so the same numbers bit for bit. (A second session with the batch fixed at 1
+        saves 15 us more, but onnxruntime then folds and fuses the graph differently: with a last
+        hidden layer of width 1 its gradient differed in the last bit.)
 
-    def _probe(self) -> None:
-        """A model that gives NaN or inf on its own domain is refused at load, not flown."""
+        The graph is evaluate()'s less its batch-size bookkeeping (_without_batch_expand), in a
+        session of its own, when that session gives evaluate()'s outputs bit for bit on the probe
+        states, each alone and all at once; else evaluate()'s own session (so with a last hidden
+        layer of width 1, whose trimmed graph onnxruntime optimizes otherwise: the last bit differs)."""
+        session = self.session
+        trimmed = _without_batch_expand(model)
+        if trimmed is not None:
+            import onnxruntime as ort
+
+            candidate = ort.InferenceSession(trimmed, opts, providers=["CPUExecutionProvider"])
+            x = self._probe_inputs()
+            ref = self.evaluate(x)
+            same = all(np.array_equal(a, b) and a.dtype == b.dtype
+                       for a, b in zip(ref, candidate.run(None, {"inputs": x})))
+            for k in range(0, len(x), 16):
+                one_ref, one = self.evaluate(x[k:k + 1]), candidate.run(None, {"inputs": x[k:k + 1]})
+                same = same and all(a.tobytes() == b.tobytes() for a, b in zip(one_ref, one))
+            if same:
+                session = candidate
+        v, g = session.run(None, {"inputs": self._one})          # the output shapes of one state
+        self._v_one, self._g_one = np.zeros_like(v), np.zeros_like(g)
+        bind = session.io_binding()
+        bind.bind_cpu_input("inputs", self._one)                 # by reference: disturbance_one fills _one
+        for out, arr in zip(session.get_outputs(), (self._v_one, self._g_one)):
+            bind.bind_output(out.name, "cpu", 0, arr.dtype, list(arr.shape), arr.ctypes.data)
+        self._session_one, self._binding_one = session, bind
+
+    def _probe_inputs(self) -> np.ndarray:
+        """256 states and dbar levels spread over the model's domain [256, 5] (float32, seeded)."""
         rng = np.random.default_rng(0)
         lo = np.append(self.lo, 0.0)
         hi = np.append(self.hi, self.dbar_max)
-        x = (lo + (hi - lo) * rng.random((256, 5))).astype(np.float32)
+        return (lo + (hi - lo) * rng.random((256, 5))).astype(np.float32)
+
+    def _probe(self) -> None:
+        """A model that gives NaN or inf on its own domain is refused at load, not flown."""
+        x = self._probe_inputs()
         try:
             v, g = self.evaluate(x)
         except Exception as exc:  # noqa: BLE001 - onnxruntime's own errors
@@ -205,7 +229,7 @@ class GuidanceRuntime:
             one[0, i] = min(max(val, lo), hi)
         b = min(max(dbar, 0.0), self.dbar_max)
         one[0, 4] = b
-        self.session.run_with_iobinding(self._binding_one)
+        self._session_one.run_with_iobinding(self._binding_one)
         g = self._g_one[0].tolist()
         # push_gradient's rule, in floats
         d_roll, d_pitch = frames.lean_towards(-_sign(g[2] + 0.5 * LOOKAHEAD_S * g[0]),
@@ -260,6 +284,40 @@ def push_gradient(grad: np.ndarray, lookahead_s: float = LOOKAHEAD_S) -> np.ndar
     against it (the safe control along it)."""
     g = np.asarray(grad)
     return g[:, 2:4] + 0.5 * lookahead_s * g[:, 0:2]
+
+
+def _without_batch_expand(model: Path) -> bytes | None:
+    """The network's ONNX graph without the nodes that expand the output layer's weight [1, H] to
+    [B, H] for the gradient's backward pass (Shape, Gather, Unsqueeze, Concat, Reshape, Equal,
+    Where, Expand: 8 of its 30 nodes after onnxruntime's fusions, about 30 us of the 100 Hz loop's
+    cold call): the weight goes to the elementwise ops that read the expanded one, which broadcast it
+    to the same products. None when the graph has no such Expand (or reads it otherwise)."""
+    import onnx
+
+    proto = onnx.load(str(model))
+    graph = proto.graph
+    weights = {init.name: init for init in graph.initializer}
+    expands = [n for n in graph.node if n.op_type == "Expand" and n.input[0] in weights
+               and len(weights[n.input[0]].dims) == 2 and weights[n.input[0]].dims[0] == 1]
+    if len(expands) != 1:
+        return None
+    expand = expands[0]
+    readers = [n for n in graph.node if expand.output[0] in n.input]
+    # Only elementwise ops broadcast [1, H] as they did [B, H]; a graph output must keep its shape.
+    if not readers or any(n.op_type not in ("Mul", "Add", "Sub", "Div") for n in readers) \
+            or expand.output[0] in {o.name for o in graph.output}:
+        return None
+    for n in readers:
+        n.input[:] = [expand.input[0] if name == expand.output[0] else name for name in n.input]
+    graph.node.remove(expand)
+    while True:                      # then the shape computation that only fed the Expand
+        read = {name for n in graph.node for name in n.input} | {o.name for o in graph.output}
+        dead = [n for n in graph.node if not any(out in read for out in n.output)]
+        if not dead:
+            break
+        for n in dead:
+            graph.node.remove(n)
+    return proto.SerializeToString()
 
 
 def _sign(v: float) -> float:
