@@ -51,6 +51,9 @@ class Telemetry:
             with_truth = "sim" in toc
         self._cond = threading.Condition()
         self.latest: dict[str, Sample] = {}
+        # Every block's newest values in one dict, kept as samples arrive (cflib's thread), so the
+        # loop's snapshot is one copy, not a merge of the blocks (the blocks' variables are distinct).
+        self._merged: dict = {}
         self.counts: dict[str, int] = {}
         self._configs: list[LogConfig] = []
         self._add("state", [(v, "float") for v in STATE_VARS])
@@ -92,6 +95,9 @@ class Telemetry:
     def _on_data(self, ts, data, conf):
         with self._cond:
             self.latest[conf.name] = Sample(ts, dict(data), time.perf_counter())
+            self._merged.update(data)
+            if conf.name == "state":
+                self._merged["timestamp_ms"] = ts
             self.counts[conf.name] += 1
             self._cond.notify_all()
 
@@ -116,9 +122,4 @@ class Telemetry:
     def snapshot(self) -> dict:
         """The newest value of every variable, plus `timestamp_ms` (of the state block)."""
         with self._cond:
-            out = {}
-            for sample in self.latest.values():
-                out.update(sample.values)
-            if "state" in self.latest:
-                out["timestamp_ms"] = self.latest["state"].timestamp_ms
-            return out
+            return dict(self._merged)
