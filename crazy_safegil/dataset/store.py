@@ -239,6 +239,19 @@ def _default(f: schema.Feature):
     return [math.nan] * f.shape[0] if f.shape != (1,) else math.nan
 
 
+COLUMN_SLICE = 256      # frames per numpy conversion of a recorded column
+
+
+def _column(values: list):
+    """np.array(values), converted COLUMN_SLICE values at a time and joined: numpy holds the GIL for
+    a whole conversion, and for an episode's column of 9-value tuples that was 2-3 ms in which the
+    teleop loop (committing episodes on its recorder thread) could not run. Each slice's dtype is
+    found as the whole list's would be, and the join promotes them to it."""
+    if len(values) <= COLUMN_SLICE:
+        return np.array(values)
+    return np.concatenate([np.array(values[i:i + COLUMN_SLICE]) for i in range(0, len(values), COLUMN_SLICE)])
+
+
 def _frames_table(frames: list[dict], episode_index: int, start: int, task_index: int) -> pa.Table:
     cols = {}
     n = len(frames)
@@ -250,7 +263,7 @@ def _frames_table(frames: list[dict], episode_index: int, start: int, task_index
     fixed["guidance.value"] = np.where(fixed["guidance.has_value"], value, 0.0)
     for f in schema.FEATURES:
         default = _default(f)
-        a = fixed[f.name] if f.name in fixed else np.array([fr.get(f.name, default) for fr in frames])
+        a = fixed[f.name] if f.name in fixed else _column([fr.get(f.name, default) for fr in frames])
         a = a.astype({"float32": np.float32, "int64": np.int64, "bool": np.bool_}[f.dtype]).reshape(n, -1)
         flat = pa.array(a.reshape(-1))
         cols[f.name] = flat if f.shape == (1,) else pa.FixedSizeListArray.from_arrays(flat, f.shape[0])
