@@ -6,7 +6,10 @@ network for --seconds of real time through cflib's own udp:// driver, and prints
 p50, |period - 10 ms| p50/p99/max, the periods above 15 ms, the loop thread's CPU time per step (median, p99) and the
 whole process's CPU per step (cflib's threads and the recorder thread included).
 
-Run: .venv/bin/python benchmarks/teleop_loop.py [--seconds 600] [--guidance DIR]
+With --view the flight is also written to a rerun recording, as `safegil fly` always does (the
+view's episode sends then run beside the loop, as the dataset's commits do).
+
+Run: .venv/bin/python benchmarks/teleop_loop.py [--seconds 600] [--guidance DIR] [--view]
 """
 from __future__ import annotations
 
@@ -29,12 +32,14 @@ from crazy_safegil.teleop.app import FlyConfig, TeleopApp
 from crazy_safegil.teleop.flight import connect
 from crazy_safegil.teleop.guidance_model import RuntimeValueModel
 from crazy_safegil.teleop.pilots import ScriptedPilotDevice
+from crazy_safegil.teleop.rerun_view import FlightView
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--guidance", default=None, help="guidance dir (default: the cached default build of w22)")
+    ap.add_argument("--view", action="store_true", help="record the rerun view too, as safegil fly does")
     args = ap.parse_args()
     scene = load_scene("w22")
     gdir = args.guidance or build.cached(scene)
@@ -52,7 +57,8 @@ def main() -> None:
         episodes = max(1, int(args.seconds // 10))
         cfg = FlyConfig(scene=scene, dmax=0.3, episodes=episodes, episode_timeout_s=20.0)
         model = RuntimeValueModel(GuidanceRuntime(gdir, scene))
-        app = TeleopApp(scf.cf, cfg, ScriptedPilotDevice(scene), writer, model)
+        view = FlightView(scene, f"{out}/flight.rrd") if args.view else None
+        app = TeleopApp(scf.cf, cfg, ScriptedPilotDevice(scene), writer, model, view)
         # The state of every step, to report CPU per phase: flying steps are the guided ones, and
         # a median over all steps mixes them with the cheaper take-off and landing steps.
         states, step_fn = [], app._step
@@ -65,6 +71,8 @@ def main() -> None:
         app.run()
         process_cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         writer.close()
+        if view is not None:
+            view.close()
         scf.close_link()
         p = np.array(app.stats.periods_s[10:]) * 1000
         cpu = np.array(app.stats.cpu_s[10:]) * 1e6
