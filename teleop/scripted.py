@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import collections
 import math
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,6 +86,7 @@ class CostToGo:
         self.cost = cost_to_go(goal, blocked, penalty)
         self._next = self._descent_moves()
         self._tables: dict[int, np.ndarray] = {}
+        self._lookups: dict[int, array] = {}
 
     def cell(self, xy) -> tuple[int, int]:
         # Python floats, not numpy: this runs twice per 100 Hz step (round() rounds half to even, as np.round).
@@ -99,7 +101,13 @@ class CostToGo:
     def carrot_xy(self, xy, distance_m: float) -> tuple[float, float]:
         """carrot() as Python floats, for the pilot's 100 Hz step (the same arithmetic as lo + res * cell)."""
         i, j = self.cell(xy)
-        i, j = divmod(int(self._carrot_cells(max(1, int(distance_m / self.res)))[i * self.shape[1] + j]), self.shape[1])
+        steps = max(1, int(distance_m / self.res))
+        lookup = self._lookups.get(steps)
+        if lookup is None:
+            # The table as a C array of Python-int elements: indexing an ndarray makes a numpy scalar,
+            # several times the cost of the rest of this look-up after the loop's 10 ms sleep.
+            lookup = self._lookups[steps] = array("q", self._carrot_cells(steps).astype(np.int64).tobytes())
+        i, j = divmod(lookup[i * self.shape[1] + j], self.shape[1])
         return self._lo[0] + self.res * i, self._lo[1] + self.res * j
 
     def _carrot_cells(self, steps: int) -> np.ndarray:
@@ -146,6 +154,8 @@ class ScriptedPilot:
                             f"(clear of obstacles by {style.hard_clearance_m} m); widen the gaps or move the goal")
         self.rng = np.random.default_rng(seed)
         self._normals = DrawnAhead(self.rng.standard_normal)    # the stick noise; nothing else draws from rng
+        # What the pilot saw, (x, y, vx, vy, desired velocity there): the desired velocity is taken
+        # when a state is seen, so the delayed command reuses it instead of computing it again.
         self._seen: collections.deque = collections.deque(maxlen=max(1, round(style.reaction_s / period_s)) + 1)
         # Python floats, not numpy arrays: the pilot's step is a few dozen operations on pairs, and
         # numpy's per-call cost on [2] arrays was most of the teleop loop's time in the pilot.
@@ -159,11 +169,12 @@ class ScriptedPilot:
     def desired_velocity(self, x: float, y: float) -> tuple[float, float]:
         cx, cy = self.route.carrot_xy((x, y), self.style.lookahead_m)
         dx, dy = cx - x, cy - y
-        # np.hypot, not math.hypot: libm's hypot, which need not round as CPython's own does.
-        dist = float(np.hypot(dx, dy))
+        # libm's hypot, as np.hypot computes it (math.hypot is CPython's own, which need not round
+        # the same): abs() of a complex calls hypot() for finite parts, without numpy's per-call cost.
+        dist = abs(complex(dx, dy))
         if dist < 1e-6:
             dx, dy = self._goal[0] - x, self._goal[1] - y
-            dist = float(np.hypot(dx, dy)) + 1e-6
+            dist = abs(complex(dx, dy)) + 1e-6
         return dx / dist * self.style.cruise_m_s, dy / dist * self.style.cruise_m_s
 
     def intent(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
@@ -176,14 +187,22 @@ class ScriptedPilot:
     def command(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
         """The stick the pilot moves this period (cflib `send_setpoint` sense, deg): its intent
         at what it saw `reaction_s` ago, plus the slowly varying stick error."""
+        return self.command_and_intent(x, y, vx, vy)[0]
+
+    def command_and_intent(self, x: float, y: float, vx: float, vy: float
+                           ) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(command(x, y, vx, vy), intent(x, y, vx, vy)), the same numbers, with one desired-velocity
+        look-up instead of two: the desired velocity at this state is kept with it, and used again
+        when the delayed command reaches it (the teleop loop's step asks for both)."""
         s = self.style
-        self._seen.append((x, y, vx, vy))
-        x, y, vx, vy = self._seen[0]          # what the pilot saw reaction_s ago
+        v_now = self.desired_velocity(x, y)
+        self._seen.append((x, y, vx, vy, v_now))
+        _, _, vx_seen, vy_seen, v_seen = self._seen[0]       # what the pilot saw reaction_s ago
         a = self.period_s / s.noise_tau_s
         scale = s.stick_noise_deg * math.sqrt(2 / a)
         (z0, z1), (n0, n1) = self._normals.take(2), self._noise
         self._noise = (n0 + a * (scale * z0 - n0), n1 + a * (scale * z1 - n1))
-        return self._lean(self.desired_velocity(x, y), vx, vy, self._noise)
+        return self._lean(v_seen, vx_seen, vy_seen, self._noise), self._lean(v_now, vx, vy, (0.0, 0.0))
 
     def _lean(self, v_des, vx: float, vy: float, noise) -> tuple[float, float]:
         s = self.style
