@@ -22,7 +22,6 @@ import numpy as np
 
 from crazy_safegil.study.camera import Camera, Look, View, sample_looks
 
-
 STD_FLOOR = 1e-3     # image units: a flat image is not blown up into noise
 
 
