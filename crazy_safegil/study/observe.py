@@ -12,9 +12,10 @@ The camera policy sees each image standardised on its own (zero mean, unit stand
 deviation over its pixels), the usual per-image normalisation of image classifiers. Why:
 a look is fixed per episode, so 2-5 demonstrations show 2-5 looks, and a policy fed raw
 pixels learned the look (brightness, contrast) instead of the runway. Measured on
-development base 901 (4 seeds, 200 starts, 5 demonstrations): BC's excursion rate 0.48
-on raw pixels, 0.09 on standardised ones, 0.07 with one clear look everywhere. Brightness
-and contrast leave a standardised image unchanged (up to clipping); haze and noise still act.
+development base 901 (4 seeds, 200 starts, 5 demonstrations, with the PD expert of then):
+BC's excursion rate 0.48 on raw pixels, 0.09 on standardised ones, 0.07 with one clear
+look everywhere. Brightness and contrast leave a standardised image unchanged (up to
+clipping); haze and noise still act.
 """
 from __future__ import annotations
 
