@@ -585,6 +585,11 @@ class TeleopApp:
         if ep is None:
             return
         self._ep = None
+        # The summary's numpy first, then the hand-over: once queued, the recorder's and the view's
+        # threads convert the episode in C and hold the GIL, and this step took 15 ms waiting for it.
+        vals = [v for v in ep["values"] if math.isfinite(v)]
+        summary = EpisodeSummary(ep["index"], outcome, ep["frames"], self._min_clearance(ep["xy"]),
+                                 float(np.mean(vals)) if vals else math.nan)
         if self.view is not None:
             self.view.end_episode()
         if self.writer is not None:
@@ -592,9 +597,7 @@ class TeleopApp:
                 self.writer.end_episode(outcome)
             else:
                 self.writer.discard_episode()       # nothing recorded
-        vals = [v for v in ep["values"] if math.isfinite(v)]
-        self.episodes.append(EpisodeSummary(ep["index"], outcome, ep["frames"], self._min_clearance(ep["xy"]),
-                                            float(np.mean(vals)) if vals else math.nan))
+        self.episodes.append(summary)
 
     def _min_clearance(self, xy: list) -> float:
         """The episode's closest approach, over its recorded positions at once, not per step in the
