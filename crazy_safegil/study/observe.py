@@ -77,7 +77,7 @@ class CameraObservation:
     def features(self, x: np.ndarray, cond: Look, rng=None) -> np.ndarray:
         """Standardised images of states x [N, 3] under per-row looks `cond` ([N] arrays): [N, rows * cols]."""
         x = np.asarray(x).reshape(-1, 3)
-        return standardise(View(self.cam, cond, x.shape[0]).render(x, rng).reshape(x.shape[0], -1))
+        return _seen(View(self.cam, cond, x.shape[0]), x, rng)
 
     def actor(self, policy, cond: Look, rng):
         """A rollout actor for the episodes of `cond`: renders each step's states, then acts.
@@ -95,10 +95,16 @@ class CameraObservation:
             else:
                 moved = np.flatnonzero((x != last_x).any(1))
             if len(moved):
-                last_u[moved] = policy.act(standardise(view.render(x[moved], rng, moved).reshape(len(moved), -1)))
+                last_u[moved] = policy.act(_seen(view, x[moved], rng, moved))
             last_x = x.copy()
             return last_u.copy()
         return act
+
+
+def _seen(view: View, x: np.ndarray, rng, episodes=None) -> np.ndarray:
+    """What the camera policy is fed, in training and in rollouts alike: the view's images of
+    states x [N, 3], flattened and standardised per image, [N, rows * cols]."""
+    return standardise(view.render(x, rng, episodes).reshape(len(x), -1))
 
 
 OBSERVATIONS = {"state": StateObservation, "camera": CameraObservation}
