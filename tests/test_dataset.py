@@ -182,6 +182,24 @@ def test_statistics_follow_lerobots_algorithm():
     assert np.allclose(stats.aggregate([sa, empty])["mean"], sa["mean"])
 
 
+def test_statistics_of_a_constant_column_at_any_magnitude():
+    """A constant column's 5000 bins over [x - 1e-10, x + 1e-10] have no distinct float64 edges once
+    |x| is above ~256: episode_index is such a column from episode 256 on, and every later commit
+    failed."""
+    from crazy_safegil.dataset import stats
+
+    for x in (0.0, 1.0, 255.0, 256.0, 300.0, 4000.0, 1e6):
+        s = stats.feature_stats(np.full((50, 1), x))
+        assert s["min"] == s["max"] == s["mean"] == x and s["std"] == 0.0 and s["count"].tolist() == [50]
+        for key in ("q01", "q10", "q50", "q90", "q99"):
+            assert s[key] == pytest.approx(x, abs=2e-10), (x, key)
+    frames = [{"time.firmware": i / 100, "observation.state": (0.1,) * 9, "observation.tof": (4.0,) * 8,
+               "action": (1.0, 2.0)} for i in range(5)]
+    ep_stats = store._episode_stats(store._frames_table(frames, 300, 12_000, 0))
+    assert ep_stats["episode_index"]["q50"] == pytest.approx(300.0, abs=2e-10)
+    assert ep_stats["index"]["min"] == 12_000
+
+
 def test_reads_files_lerobot_wrote_with_several_episodes(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq

@@ -42,13 +42,24 @@ def feature_stats(values: np.ndarray) -> dict[str, np.ndarray]:
         out = {"min": lo, "max": hi, "mean": mean, "std": std}
         qs = np.empty((len(QUANTILES), k))
         for j in range(k):
-            # numpy's equal-width path: the same edges as LeRobot's linspace, and the same counts.
-            hist, edges = np.histogram(a[:, j], bins=HISTOGRAM_BINS, range=(lo[j] - 1e-10, hi[j] + 1e-10))
+            hist, edges = _histogram(a[:, j], lo[j], hi[j])
             cum = np.cumsum(hist)
             qs[:, j] = [_histogram_quantile(cum, edges, q * n) for q in QUANTILES]
         out.update(dict(zip(QUANTILE_KEYS, qs)))
     out["count"] = np.array([n], dtype=np.int64)
     return {key: np.asarray(out[key]) for key in STAT_KEYS}
+
+
+def _histogram(column: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """LeRobot's 5000-bin histogram over [lo - 1e-10, hi + 1e-10]: numpy's equal-width path, the
+    same edges as LeRobot's linspace and the same counts. Where that span is too narrow for 5000
+    distinct float64 edges (a constant column of magnitude above ~256, e.g. episode_index from
+    episode 256 on, or a ToF zone that saw nothing all episode), numpy's equal-width path refuses,
+    and LeRobot's own call, explicit linspace edges some of which repeat, is made instead."""
+    edges = np.linspace(lo - 1e-10, hi + 1e-10, HISTOGRAM_BINS + 1)
+    if (edges[1:] > edges[:-1]).all():
+        return np.histogram(column, bins=HISTOGRAM_BINS, range=(lo - 1e-10, hi + 1e-10))
+    return np.histogram(column, bins=edges)
 
 
 def _histogram_quantile(cum: np.ndarray, edges: np.ndarray, target: float) -> float:
