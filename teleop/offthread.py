@@ -10,10 +10,26 @@ longer touches (a finished episode's lists), or copies.
 """
 from __future__ import annotations
 
+import os
 import queue
+import sys
 import threading
 
 _STOP = object()
+
+# The niceness these threads run at, above the loop's (Linux: per thread). On 2 busy cores an episode's
+# commit and the view's send were runnable beside the loop for 50-100 ms each; at equal weight the
+# loop woke from its sleep behind them, sometimes 5 ms late. Raising one's own niceness needs no
+# privilege.
+BACKGROUND_NICE = 10
+
+
+def _lower_own_priority() -> None:
+    if sys.platform.startswith("linux"):          # elsewhere PRIO_PROCESS would lower the whole process
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BACKGROUND_NICE)
+        except OSError:                          # a sandbox that forbids it: run at the loop's priority
+            pass
 
 
 class CallQueue:
@@ -27,6 +43,27 @@ class CallQueue:
         """Queue fn(*args, **kwargs); first raise the error of an earlier call, if there was one."""
         self.raise_error()
         self._queue.put((fn, args, kwargs))
+
+    def call(self, fn, *args, timeout_s: float = 60.0, **kwargs):
+        """Run fn(*args, **kwargs) on the thread after what is queued, wait for it and return its
+        result (its error raised here): for what must be made on the thread, such as objects whose
+        own threads should inherit its priority."""
+        done = threading.Event()
+        out: dict = {}
+
+        def run():
+            try:
+                out["value"] = fn(*args, **kwargs)
+            except BaseException as exc:  # noqa: BLE001 - raised on the caller's thread below
+                out["error"] = exc
+            finally:
+                done.set()
+        self.put(run)
+        if not done.wait(timeout_s):
+            raise RuntimeError(f"the {self._thread.name} thread did not answer within {timeout_s:.0f} s")
+        if "error" in out:
+            raise out["error"]
+        return out.get("value")
 
     def drain(self, timeout_s: float = 60.0) -> None:
         """Wait until every queued call has run (the thread then ends); raise a call's error."""
@@ -43,6 +80,7 @@ class CallQueue:
             raise err
 
     def _run(self) -> None:
+        _lower_own_priority()
         while True:
             item = self._queue.get()
             if item is _STOP:

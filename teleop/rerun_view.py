@@ -81,22 +81,32 @@ class FlightView:
     def __init__(self, scene: Scene, rrd_path: str | Path | None, spawn: bool = False,
                  application_id: str = "crazy_safegil"):
         self.scene = scene
-        bp = blueprint(scene)
+        self.rec = self.live = None
+        self._episode: int | None = None
+        self._rows: list[tuple] = []
+        self._series: dict[str, list[float]] = {}
+        self._live_sent = 0
+        # Every rerun call runs on the view's thread (set_time is per thread), the streams' opening
+        # too: rerun's own encoder and writer threads then inherit that thread's lower priority
+        # (teleop/offthread.py) and do not hold up the loop after an episode's send.
+        self._sends = CallQueue("rerun-view")
+        try:
+            self._sends.call(self._open, rrd_path, spawn, application_id)
+        except BaseException:
+            self._sends.drain()
+            raise
+
+    def _open(self, rrd_path: str | Path | None, spawn: bool, application_id: str) -> None:
+        bp = blueprint(self.scene)
         self.rec = rr.RecordingStream(application_id)
         if rrd_path is not None:
             Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(str(rrd_path), default_blueprint=bp)
-        self.live = None
         if spawn:
             self.live = rr.RecordingStream(application_id)
             self.live.spawn(default_blueprint=bp)
         for stream in self._streams():
             self._log_scene(stream)
-        self._episode: int | None = None
-        self._rows: list[tuple] = []
-        self._series: dict[str, list[float]] = {}
-        self._live_sent = 0
-        self._sends = CallQueue("rerun-view")     # every rerun call after the scene: set_time is per thread
 
     def _streams(self):
         return [s for s in (self.rec, self.live) if s is not None]

@@ -1,6 +1,10 @@
 """The recorder thread writes what the loop queued, in order, and hands a writer error back."""
 from __future__ import annotations
 
+import os
+import sys
+import threading
+
 import pytest
 from test_dataset import frame
 
@@ -33,3 +37,30 @@ def test_a_writer_error_reaches_the_loop(tmp_path):
     rec.add_frame(**frame(0))                    # no episode begun: the writer raises on its thread
     with pytest.raises(RuntimeError, match="begin_episode"):
         rec.drain()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread niceness is Linux's")
+def test_background_threads_run_below_the_loop_and_rerun_inherits_it(tmp_path):
+    """The recorder's and the view's threads, and rerun's own writer threads opened from the view's
+    thread, are niced BACKGROUND_NICE above the loop's thread; the loop's own priority is untouched."""
+    from crazy_safegil.course.scene import load_scene
+    from crazy_safegil.teleop.offthread import BACKGROUND_NICE, CallQueue
+    from crazy_safegil.teleop.rerun_view import FlightView
+
+    def nice_of(tid: int) -> int:
+        return int(open(f"/proc/self/task/{tid}/stat").read().rsplit(")", 1)[1].split()[16])
+
+    own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    q = CallQueue("probe")
+    assert q.call(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())) == min(own + BACKGROUND_NICE, 19)
+    with pytest.raises(ZeroDivisionError):
+        q.call(lambda: 1 / 0)
+    q.drain()
+    view = FlightView(load_scene("w22"), tmp_path / "f.rrd")
+    try:
+        names = {int(t): open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
+        writers = [tid for tid, name in names.items() if name.startswith(("file_writer", "ChunkBatcher"))]
+        assert writers and all(nice_of(tid) == min(own + BACKGROUND_NICE, 19) for tid in writers)
+    finally:
+        view.close()
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == own
