@@ -45,6 +45,7 @@ from crazy_safegil.errors import Terminated, UserError
 from crazy_safegil.teleop import landing
 from crazy_safegil.teleop.draws import UniformAhead
 from crazy_safegil.teleop.flight import LinkError
+from crazy_safegil.teleop.offthread import IdleWindow
 from crazy_safegil.teleop.recorder import Recorder
 from crazy_safegil.teleop.telemetry import Telemetry
 
@@ -130,9 +131,13 @@ class TeleopApp:
     def __init__(self, cf, cfg: FlyConfig, pilot, writer: DatasetWriter | None, model=None, view=None, hud=None,
                  lockstep: bool = False, onboard=None):
         self.cf, self.cfg, self.pilot = cf, cfg, pilot
-        # The dataset writer runs on its own thread (teleop/recorder.py): the loop only queues calls.
-        self.writer = Recorder(writer) if writer is not None else None
+        # The dataset writer and the view's sends run on threads of their own (teleop/recorder.py,
+        # rerun_view.py): the loop only queues calls, and the threads work while it sleeps.
+        self.window = IdleWindow()
+        self.writer = Recorder(writer, self.window.pause) if writer is not None else None
         self.model, self.view, self.hud = model, view, hud
+        if view is not None:
+            view.pause = self.window.pause
         self.lockstep = lockstep
         self.onboard = onboard
         self.tel = Telemetry(cf, period_ms=10, guidance_vars=onboard.LOG_VARS if onboard else ())
@@ -199,6 +204,7 @@ class TeleopApp:
                     log.error("the flight loop stopped (%s): landing", exc if str(exc) else type(exc).__name__)
                 failure = self._finish(failure)
         finally:
+            self.window.release()
             gc.unfreeze()
             sys.setswitchinterval(switch)
         if failure is not None:
@@ -238,6 +244,8 @@ class TeleopApp:
 
         deadline = time.perf_counter()
         last_wall = deadline
+        if self.lockstep:                 # no real time to keep: the threads work whenever
+            self.window.release()
         while self.ending is None:
             # The loop thread's own CPU: cflib's receive threads and the recorder run beside it.
             t_cpu = time.thread_time()
@@ -256,7 +264,9 @@ class TeleopApp:
                 deadline += PERIOD_S
                 delay = deadline - time.perf_counter()
                 if delay > 0:
+                    self.window.sleeping_until(deadline)
                     time.sleep(delay)
+                    self.window.awake()
                 else:
                     self.stats.overruns += 1
                     if delay < -PERIOD_S:
@@ -271,6 +281,7 @@ class TeleopApp:
         """The one ending: land if airborne, then close the open episode, then stop telemetry.
         Returns the error to report (the loop's, else one from closing the episode)."""
         outcome = {"error": "error", "link_lost": "link_lost", "low_battery": "low_battery"}.get(self.ending, "stopped")
+        self.window.release()             # the session is ending: the threads need not wait for the loop
         try:
             self._land_now()
         except BaseException as exc:  # noqa: BLE001 - the landing itself failed: motors off is all that is left

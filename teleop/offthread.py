@@ -7,15 +7,71 @@ calls, and the next `put` (or `drain`) raises it on the caller's thread.
 
 Whatever a queued call reads must not change after it is queued: hand it objects the loop no
 longer touches (a finished episode's lists), or copies.
+
+The threads share the loop's interpreter, and so its GIL. An episode change gives them 50-100 ms
+of work at once; a thread that held the GIL when the loop woke (in a C call, or descheduled by
+the OS on 2 busy cores) woke it up to 8 ms late. So they work while the loop sleeps: the loop
+tells its `IdleWindow` when it goes to sleep and when it wakes, and the threads call its
+`pause()` before each call and between the pieces of a long one (a dataset column, a rerun
+entity: each at most about a millisecond), which waits while the loop is awake or about to be.
 """
 from __future__ import annotations
 
+import math
 import os
 import queue
 import sys
 import threading
+import time
 
 _STOP = object()
+
+# The piece of work that may still start before the loop's deadline: the longest piece between
+# two pause() calls holds the GIL about 1.3 ms (a rerun column batch of an episode's ToF rays).
+GUARD_S = 0.002
+# A loop that never sleeps again (stuck, or gone) must not stop the threads for ever.
+MAX_PAUSE_S = 0.05
+
+
+class IdleWindow:
+    """When the loop's thread sleeps, so that other threads can keep their GIL-holding work to then.
+    Open (no waiting) until the loop first reports; `release()` opens it for good."""
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._until = math.inf          # perf_counter() s up to which work may start
+
+    def sleeping_until(self, wake_s: float) -> None:
+        """The loop sleeps until wake_s (perf_counter s)."""
+        with self._cond:
+            self._until = wake_s - GUARD_S
+            self._cond.notify_all()
+
+    def awake(self) -> None:
+        """The loop runs a step: no new piece of work may start."""
+        self._until = -math.inf
+
+    def release(self) -> None:
+        """The loop is done: work freely."""
+        with self._cond:
+            self._until = math.inf
+            self._cond.notify_all()
+
+    def pause(self) -> None:
+        """Wait (at most MAX_PAUSE_S) until the loop sleeps with time to spare."""
+        if time.perf_counter() < self._until:
+            return
+        give_up = time.perf_counter() + MAX_PAUSE_S
+        with self._cond:
+            while time.perf_counter() >= self._until:
+                left = give_up - time.perf_counter()
+                if left <= 0:
+                    return
+                self._cond.wait(left)
+
+
+def no_pause() -> None:
+    pass
 
 # The niceness these threads run at, above the loop's (Linux: per thread). On 2 busy cores an episode's
 # commit and the view's send were runnable beside the loop for 50-100 ms each; at equal weight the
@@ -33,7 +89,9 @@ def _lower_own_priority() -> None:
 
 
 class CallQueue:
-    def __init__(self, name: str):
+    def __init__(self, name: str, pause=no_pause):
+        """pause: called before each call (IdleWindow.pause, to run only while the loop sleeps)."""
+        self._pause = pause
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -89,6 +147,7 @@ class CallQueue:
                 continue                         # after a failure nothing more is run
             fn, args, kwargs = item
             try:
+                self._pause()
                 fn(*args, **kwargs)
             except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
                 self._error = exc

@@ -12,14 +12,17 @@ A writer error is not lost: the thread stops writing, and the next call (or `dra
 from __future__ import annotations
 
 from crazy_safegil.dataset.store import DatasetWriter
-from crazy_safegil.teleop.offthread import CallQueue
+from crazy_safegil.teleop.offthread import CallQueue, no_pause
 
 
 class Recorder:
-    def __init__(self, writer: DatasetWriter):
+    def __init__(self, writer: DatasetWriter, pause=no_pause):
+        """pause: waits while the loop is awake (offthread.IdleWindow.pause): before each call and
+        between the pieces of an episode's commit."""
         self.writer = writer
+        self._pause = pause
         self._next_index = writer.num_episodes
-        self._calls = CallQueue("dataset-recorder")
+        self._calls = CallQueue("dataset-recorder", pause)
 
     def begin_episode(self, scene: str, pilot: str, seed: int, guided: bool, dmax: float) -> int:
         self._calls.put(self.writer.begin_episode, scene, pilot, seed, guided, dmax)
@@ -29,7 +32,7 @@ class Recorder:
         self._calls.put(self.writer.add_frame, **values)
 
     def end_episode(self, outcome: str, status: str = "complete") -> int:
-        self._calls.put(self.writer.end_episode, outcome, status)
+        self._calls.put(self.writer.end_episode, outcome, status, pause=self._pause)
         index, self._next_index = self._next_index, self._next_index + 1
         return index
 

@@ -34,7 +34,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from crazy_safegil.course.scene import Scene
-from crazy_safegil.teleop.offthread import CallQueue
+from crazy_safegil.teleop.offthread import CallQueue, no_pause
 
 TOF_FOV_DEG = 45.0
 LIVE_EVERY = 10              # frames per batch to a live viewer (10 Hz at 100 Hz)
@@ -86,10 +86,13 @@ class FlightView:
         self._rows: list[tuple] = []
         self._series: dict[str, list[float]] = {}
         self._live_sent = 0
+        # Set by the app that runs a real-time loop beside the view (offthread.IdleWindow.pause):
+        # called before each send and between an episode's entities.
+        self.pause = no_pause
         # Every rerun call runs on the view's thread (set_time is per thread), the streams' opening
         # too: rerun's own encoder and writer threads then inherit that thread's lower priority
         # (teleop/offthread.py) and do not hold up the loop after an episode's send.
-        self._sends = CallQueue("rerun-view")
+        self._sends = CallQueue("rerun-view", lambda: self.pause())
         try:
             self._sends.call(self._open, rrd_path, spawn, application_id)
         except BaseException:
@@ -178,6 +181,7 @@ class FlightView:
         """The view's thread: frames start.. of an episode's rows as columns (one chunk per entity);
         series holds the series values from frame start on."""
         a = np.array(rows[start:], dtype=np.float64)
+        self.pause()
         n = len(a)
         ep = f"episode_{episode:06d}"
         frame, t, xyz, yaw = a[:, 0].astype(np.int64), a[:, 1], a[:, 2:5], np.radians(a[:, 5])
@@ -189,10 +193,12 @@ class FlightView:
                     rr.TimeColumn("frame", sequence=frame[mask])]
 
         quat = np.stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
+        self.pause()
         rr.send_columns(f"world/{ep}/drone", times(), rr.Boxes3D.columns(
             centers=xyz, quaternions=quat, half_sizes=np.tile(DRONE_HALF_SIZE_M, (n, 1)),
             colors=np.tile(BLUE, (n, 1))), recording=rec)
         zones = tof_m.shape[1]
+        self.pause()
         ang = yaw[:, None] + np.radians(TOF_FOV_DEG / 2 - (np.arange(zones) + 0.5) * TOF_FOV_DEG / zones)
         rays = np.stack([tof_m * np.cos(ang), tof_m * np.sin(ang), np.zeros_like(tof_m)], axis=2).reshape(-1, 3)
         rr.send_columns(f"world/{ep}/tof", times(), rr.Arrows3D.columns(
@@ -200,20 +206,24 @@ class FlightView:
             colors=np.tile(YELLOW, (n * zones, 1))).partition([zones] * n), recording=rec)
         # A roll/pitch lean pushes the drone by g tan(angle); drawn as 0.1 m per 10 deg.
         push = np.stack([0.01 * d[:, 1], -0.01 * d[:, 0], np.zeros(n)], axis=1)
+        self.pause()
         rr.send_columns(f"world/{ep}/disturbance", times(), rr.Arrows3D.columns(
             origins=xyz, vectors=push, colors=np.tile(RED, (n, 1))), recording=rec)
         # (A bar chart per frame cannot be sent as columns: rerun 0.41 has no batches of tensors.)
         if start == 0:
             rec.log(f"tof/{ep}", rr.SeriesLines(names=[f"d{i}" for i in range(zones)],
                                                 colors=[_zone_colour(i, zones) for i in range(zones)]), static=True)
+        self.pause()
         rr.send_columns(f"tof/{ep}", times(), rr.Scalars.columns(scalars=tof_m.reshape(-1)).partition([zones] * n),
                         recording=rec)
         # The whole path at the episode's first frame (live: the path so far, at the newest frame).
+        self.pause()
         path = np.array(rows, dtype=np.float64)[:, 2:5] if live else xyz
         first = slice(n - 1, n) if live else slice(0, 1)
         rr.send_columns(f"world/{ep}/path", times(first), rr.LineStrips3D.columns(
             strips=[path], colors=[BLUE]), recording=rec)
         for name, values in series.items():
+            self.pause()
             v = np.array(values, dtype=np.float64)
             ok = np.isfinite(v)
             if not ok.any():

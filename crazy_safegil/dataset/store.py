@@ -25,6 +25,7 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pyarrow as pa
@@ -175,16 +176,21 @@ class DatasetWriter:
             self._journal.flush()
             os.fsync(self._journal.fileno())
 
-    def end_episode(self, outcome: str, status: str = "complete") -> int | None:
+    def end_episode(self, outcome: str, status: str = "complete",
+                    pause: Callable[[], None] | None = None) -> int | None:
         """Write the episode (atomically) and drop its journal; returns its index. An episode
-        without a frame is discarded instead (LeRobot cannot load an empty episode): None."""
+        without a frame is discarded instead (LeRobot cannot load an empty episode): None.
+
+        pause: called between the commit's pieces (a column, a statistic, a file; each at most
+        about a millisecond holding the GIL), so a real-time thread in the same interpreter can
+        keep the commit to the times it sleeps (teleop/offthread.py)."""
         meta, frames = self._episode_meta, self._frames
         if meta is None:
             raise RuntimeError("no episode is being recorded")
         if not frames:
             self.discard_episode()
             return None
-        self._store.commit(meta, frames, outcome, status)
+        self._store.commit(meta, frames, outcome, status, pause or _no_pause)
         self._close_journal(unlink=True)
         return meta["episode_index"]
 
@@ -252,7 +258,12 @@ def _column(values: list):
     return np.concatenate([np.array(values[i:i + COLUMN_SLICE]) for i in range(0, len(values), COLUMN_SLICE)])
 
 
-def _frames_table(frames: list[dict], episode_index: int, start: int, task_index: int) -> pa.Table:
+def _no_pause() -> None:
+    pass
+
+
+def _frames_table(frames: list[dict], episode_index: int, start: int, task_index: int,
+                  pause: Callable[[], None] = _no_pause) -> pa.Table:
     cols = {}
     n = len(frames)
     fixed = {"frame_index": np.arange(n), "episode_index": np.full(n, episode_index),
@@ -262,6 +273,7 @@ def _frames_table(frames: list[dict], episode_index: int, start: int, task_index
     fixed["guidance.has_value"] = np.isfinite(value)
     fixed["guidance.value"] = np.where(fixed["guidance.has_value"], value, 0.0)
     for f in schema.FEATURES:
+        pause()
         default = _default(f)
         a = fixed[f.name] if f.name in fixed else _column([fr.get(f.name, default) for fr in frames])
         a = a.astype({"float32": np.float32, "int64": np.int64, "bool": np.bool_}[f.dtype]).reshape(n, -1)
@@ -277,8 +289,12 @@ def _upgrade_frame(frame: dict) -> dict:
     return frame
 
 
-def _episode_stats(table: pa.Table) -> dict[str, dict[str, np.ndarray]]:
-    return {f.name: stats.feature_stats(column(table, f.name)) for f in schema.FEATURES}
+def _episode_stats(table: pa.Table, pause: Callable[[], None] = _no_pause) -> dict[str, dict[str, np.ndarray]]:
+    out = {}
+    for f in schema.FEATURES:
+        pause()
+        out[f.name] = stats.feature_stats(column(table, f.name))
+    return out
 
 
 def _stats_columns(ep_stats: dict[str, dict[str, np.ndarray]]) -> dict[str, list]:
@@ -300,17 +316,19 @@ class _Store:
     def load(cls, root: Path) -> "_Store":
         return cls(root, read_episodes(root, with_stats=True), read_tasks(root), read_provenance(root))
 
-    def commit(self, meta: dict, frames: list[dict], outcome: str, status: str) -> None:
+    def commit(self, meta: dict, frames: list[dict], outcome: str, status: str,
+               pause: Callable[[], None] = _no_pause) -> None:
         index = meta["episode_index"]
         task = meta.get("task", DEFAULT_TASK)
         if task not in self.tasks:
             self.tasks.append(task)
         start = self.episodes[-1]["dataset_to_index"] if self.episodes else 0
-        table = _frames_table([_upgrade_frame(fr) for fr in frames], index, start, self.tasks.index(task))
+        table = _frames_table([_upgrade_frame(fr) for fr in frames], index, start, self.tasks.index(task), pause)
         chunk, file = data_file(index)
+        pause()
         _atomic_write_table(self.root / DATA_PATH.format(chunk_index=chunk, file_index=file), table)
         mchunk, mfile = _meta_file(index)
-        ep_stats = _episode_stats(table)
+        ep_stats = _episode_stats(table, pause)
         row = {"episode_index": index, "tasks": [task], "length": len(table), "data/chunk_index": chunk,
                "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + len(table),
                "meta/episodes/chunk_index": mchunk, "meta/episodes/file_index": mfile, **_stats_columns(ep_stats),
@@ -318,31 +336,37 @@ class _Store:
                "seed": meta["seed"], "guided": meta["guided"], "dmax": meta["dmax"]}
         self.episodes.append(row)
         for name, d in ep_stats.items():
+            pause()
             self.totals[name] = stats.aggregate([self.totals[name], d]) if name in self.totals else d
         # The episode table's file of this episode, kept as an arrow table and grown by one row.
         key = (mchunk, mfile)
+        pause()
         before = self._tables[key] if key in self._tables else self._file_table(key, self.episodes[:-1])
         self._tables[key] = pa.concat_tables([before, pa.Table.from_pylist([row], schema=schema.EPISODE_SCHEMA)]
                                              ).combine_chunks()
-        self.write_meta(only_file=key)
+        self.write_meta(only_file=key, pause=pause)
 
     @staticmethod
     def _file_table(key: tuple[int, int], episodes: list[dict]) -> pa.Table:
         rows = [e for e in episodes if (e["meta/episodes/chunk_index"], e["meta/episodes/file_index"]) == key]
         return pa.Table.from_pylist(rows, schema=schema.EPISODE_SCHEMA)
 
-    def write_meta(self, only_file: tuple[int, int] | None = None) -> None:
+    def write_meta(self, only_file: tuple[int, int] | None = None, pause: Callable[[], None] = _no_pause) -> None:
         """Rewrite the metadata, info.json last; of the episode table only the file `only_file`
-        (None: every file)."""
+        (None: every file); pause() between the files."""
         if only_file is not None:
             tables = {only_file: self._tables[only_file]}
         else:
             keys = {(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"]) for e in self.episodes}
             tables = {key: self._file_table(key, self.episodes) for key in sorted(keys)}
         for key, table in tables.items():
+            pause()
             _atomic_write_table(self.root / EPISODES_PATH.format(chunk_index=key[0], file_index=key[1]), table)
+        pause()
         _write_if_changed(self.root / TASKS_PATH, _parquet_bytes(_tasks_table(self.tasks)))
+        pause()
         _atomic_write_json(self.root / "meta" / "stats.json", _stats_json(self.totals))
+        pause()
         _write_if_changed(self.root / SIDECAR_PATH, _json_bytes({"layout": LAYOUT,
                                                                  "writer": f"crazy_safegil {__version__}",
                                                                  **self.provenance}))
