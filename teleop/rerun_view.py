@@ -139,11 +139,16 @@ class FlightView:
             self._episode = episode
         k = len(self._rows)
         self._rows.append((frame, t_s, *xyz, yaw_deg, *tof_mm, *disturbance_deg))
-        for name, value in (series or {}).items():
-            self._series.setdefault(name, [math.nan] * k).append(math.nan if value is None else float(value))
-        for values in self._series.values():
-            if len(values) < k + 1:
-                values.append(math.nan)
+        lists, series = self._series, series or {}
+        for name, value in series.items():
+            values = lists.get(name)
+            if values is None:           # a series new in this episode: NaN before it (not a default
+                values = lists[name] = [math.nan] * k    # built on every call: k floats a series a step)
+            values.append(math.nan if value is None else float(value))
+        if len(lists) != len(series):    # a series this frame lacks
+            for values in lists.values():
+                if len(values) < k + 1:
+                    values.append(math.nan)
         if self.live is not None and k + 1 - self._live_sent >= LIVE_EVERY:
             # Copies: the loop goes on appending to the episode's lists while the thread sends.
             self._sends.put(self._send, self.live, self._episode, list(self._rows),
