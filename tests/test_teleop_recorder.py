@@ -57,10 +57,14 @@ def test_background_threads_run_below_the_loop_and_rerun_inherits_it(tmp_path):
     with pytest.raises(ZeroDivisionError):
         q.call(lambda: 1 / 0)
     q.drain()
+    def threads() -> dict[int, str]:
+        return {int(t): open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
+
+    before = threads()                       # other tests' rerun streams may still be alive
     view = FlightView(load_scene("w22"), tmp_path / "f.rrd")
     try:
-        names = {int(t): open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
-        writers = [tid for tid, name in names.items() if name.startswith(("file_writer", "ChunkBatcher"))]
+        writers = [tid for tid, name in threads().items()
+                   if tid not in before and name.startswith(("file_writer", "ChunkBatcher"))]
         assert writers and all(nice_of(tid) == min(own + BACKGROUND_NICE, 19) for tid in writers)
     finally:
         view.close()
