@@ -73,10 +73,11 @@ class IdleWindow:
 def no_pause() -> None:
     pass
 
-# The niceness these threads run at, above the loop's (Linux: per thread). On 2 busy cores an episode's
-# commit and the view's send were runnable beside the loop for 50-100 ms each; at equal weight the
-# loop woke from its sleep behind them, sometimes 5 ms late. Raising one's own niceness needs no
-# privilege.
+
+# The niceness these threads run at, above the loop's (Linux: per thread; raising one's own needs no
+# privilege). The CPU they and rerun's own threads use at an episode change (50-100 ms on 2 cores
+# shared with the simulator) then yields to the loop. Alone it did not end the late wake-ups; the
+# IdleWindow did, and with it these threads no longer hold the GIL when the loop wakes.
 BACKGROUND_NICE = 10
 
 
