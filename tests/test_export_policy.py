@@ -67,11 +67,12 @@ def test_export_is_deterministic_and_printed_floats_round_trip(run, exported, tm
     model, config = P.load_run(run)
     folded = fold(model, config["features"])
     text = (exported / "policy_c" / "policy_weights.c").read_text()
-    body = text[text.index("policy_w0[32 * 11] = {") + 22:]
+    head = f"policy_w0[32 * {len(DEFAULT_FEATURES)}] = {{"
+    body = text[text.index(head) + len(head):]
     lits = re.findall(r"(-?[0-9.]+(?:e[-+]?\d+)?)f", body[:body.index("};")])
     assert np.array_equal(np.array(lits, dtype=np.float32), folded.layers[0].weight.reshape(-1))
     h = (exported / "policy_c" / "policy.h").read_text()
-    assert "#define POLICY_INPUT_DIM 11" in h and "#define POLICY_OUTPUT_DIM 2" in h
+    assert f"#define POLICY_INPUT_DIM {len(DEFAULT_FEATURES)}" in h and "#define POLICY_OUTPUT_DIM 2" in h
     assert "void policy_forward(const float *in, float *out);" in h
     for i, f in enumerate(DEFAULT_FEATURES):
         assert re.search(rf"in\[\s*{i}\]\s+{f}\s", h)
@@ -211,7 +212,7 @@ def test_unsupported_models_and_nan_weights_are_refused_without_output(run, tmp_
 def test_cross_compiles_for_the_cortex_m4f_within_budget(exported, run, tmp_path, arm_gcc):
     model, config = P.load_run(run)
     c = cost(layers_of(fold(model, config["features"])))
-    assert c["macs"] == 11 * 32 + 2 * 32 * 32 + 32 * 2 and c["time_ms_est_168mhz"] < 0.2
+    assert c["macs"] == len(DEFAULT_FEATURES) * 32 + 2 * 32 * 32 + 32 * 2 and c["time_ms_est_168mhz"] < 0.2
     r = cross_compile(exported / "policy_c", tmp_path / "arm")   # -ffreestanding: needs no C library
     assert r["flash_bytes"] < 16 * 1024 and r["ram_bytes"] <= 512
     assert r["undefined_symbols"] == []                      # no libm, no soft double, no malloc

@@ -71,7 +71,7 @@ def demos(tmp_path_factory):
 
 
 def test_features_parse_and_mirror_the_log_convention():
-    assert O.parse_features("y,vx,vy,tof") == O.DEFAULT_FEATURES
+    assert O.parse_features("y,vx,vy,tof,seen") == O.DEFAULT_FEATURES
     assert O.parse_features("state")[:3] == ("x", "y", "z")
     with pytest.raises(O.FeatureError, match="unknown feature 'speed'"):
         O.parse_features("y,speed")
@@ -80,7 +80,8 @@ def test_features_parse_and_mirror_the_log_convention():
     log = np.array([[1, 2, 0.5, 0.1, 0.2, 0.0, 3.0, -4.0, 5.0]], np.float32)   # log pitch -4 = nose down
     raw = O.raw_from_log(log, np.array([[100, 4000, 5000, 0, 1, 2, 3, 65535]]))
     assert raw[0, 7] == 4.0                                  # user pitch: +4 = forward
-    assert raw[0, 9:].tolist() == pytest.approx([0.1, 4.0, 4.0, 0.0, 0.001, 0.002, 0.003, 4.0])
+    assert raw[0, 9:17].tolist() == pytest.approx([0.1, 4.0, 4.0, 0.0, 0.001, 0.002, 0.003, 4.0])
+    assert np.isnan(raw[0, 17:]).all()                       # no memory given: its inputs are NaN
 
 
 def test_split_is_by_episode_and_seeded():

@@ -38,6 +38,7 @@ TOF_NAMES = tuple(f"d{i}" for i in range(TOF_ZONES))
 TOF_LOG_VARS = tuple(f"tofrow.{n}" for n in TOF_NAMES)
 TOF_MAX_M = 4.0                 # the sensor's range; also what "nothing seen" reads
 TOF_PERIOD_S = 1.0 / 15.0       # a new row at 15 Hz (VL53L5CX at 8x8)
+TOF_FOV_DEG = 45.0              # the row's horizontal field of view, split into TOF_ZONES equal zones
 
 DEG = math.pi / 180.0
 RAD = 180.0 / math.pi
@@ -77,3 +78,10 @@ def planar_acceleration(roll_deg, pitch_deg, g_m_s2: float = 9.81):
     """The paper's planar model with height held: (ax, ay) in m/s^2 of a (roll, pitch) lean in the
     user sense, deg: ax = g tan(pitch), ay = -g tan(roll). Arrays broadcast."""
     return g_m_s2 * np.tan(np.radians(pitch_deg)), -g_m_s2 * np.tan(np.radians(roll_deg))
+
+
+def tof_zone_angles_rad() -> np.ndarray:
+    """[TOF_ZONES] the centre of each zone's view, rad from the nose, counter-clockwise (d0
+    leftmost: +19.7 deg, d7 rightmost: -19.7 deg)."""
+    w = TOF_FOV_DEG * DEG / TOF_ZONES
+    return TOF_FOV_DEG * DEG / 2.0 - (np.arange(TOF_ZONES) + 0.5) * w

@@ -6,15 +6,18 @@ policy.h: cgen.py) and the simulated onboard app derive.
 
 Sources
 -------
-A policy sees a subset of 17 raw *sources*: the flow-deck state estimate x, y, z (m),
+A policy sees a subset of 20 raw *sources*: the flow-deck state estimate x, y, z (m),
 vx, vy, vz (m/s), roll, pitch, yaw (deg; pitch in the cflib user sense, positive =
-forward) and the 8-zone ToF row d0..d7 (m, d0 leftmost, clipped to [0, 4], 4 = nothing).
+forward), the 8-zone ToF row d0..d7 (m, d0 leftmost, clipped to [0, 4], 4 = nothing) and
+the ToF memory seen_m, seen_ux, seen_uy: the nearest obstacle the row has seen in the last
+2 s, its distance (m) and the world-frame unit vector to it (crazy_safegil.dataset.tofmemory).
 Layout and sign conventions: crazy_safegil.course.frames. They reach a policy two ways:
-- from a dataset: `observation.state` (user-sense pitch) and `observation.tof` (m): raw_from_dataset;
-- on board: the `stateEstimate` log (pitch nose up positive) and `tofrow` (mm): raw_from_log,
-  mirrored by policy_features() of the generated C.
+- from a dataset: `observation.state` (user-sense pitch) and `observation.tof` (m), the memory
+  replayed over each episode from its first frame: raw_from_dataset;
+- on board: the `stateEstimate` log (pitch nose up positive) and `tofrow` (mm), the memory kept
+  by the app from step to step: raw_from_log, mirrored by policy_features() of the generated C.
 
-The default features: ``y, vx, vy, d0..d7`` (11 inputs), and why:
+The default features: ``y, vx, vy, d0..d7, seen_m, seen_ux, seen_uy`` (14 inputs), and why:
 - no x: the obstacles of every course sit at fixed x, so a policy given x learns "dodge
   at x = 1.5 m" instead of "dodge what the ToF sees", and fails on a layout it has not
   seen (w23, w22c). The ToF row carries where the obstacles are.
@@ -22,12 +25,15 @@ The default features: ``y, vx, vy, d0..d7`` (11 inputs), and why:
   on y = 0, walls outside the ToF's 45 deg view), so y is the one absolute coordinate that
   generalises: it brings the drone back to the centre line after a dodge.
 - vx, vy: the pilot tracks a speed; without them BC cannot damp.
+- the memory: the row sees 45 deg ahead, so the cylinders a drone passes between are out of
+  its view for the last few tenths of a metre; without memory the policies met them blind
+  (see tofmemory's docstring for the measurement).
 - no roll/pitch: the estimated attitude is the previous command, tracked within a few
   tens of ms; given it, BC learns to copy its last output (the "copycat" shortcut) and
   ignores the sensors.
 - no z, vz, yaw: height is held by the firmware and yaw stays 0 in these flights; they
   carry no signal, only noise.
-Any other subset is one ``--features`` away (``x,y,vx,vy,tof``, ``state,tof`` ...).
+Any other subset is one ``--features`` away (``x,y,vx,vy,tof``, ``y,vx,vy,tof``, ``state,tof,seen`` ...).
 
 Outputs: roll and pitch (deg) in the cflib ``send_setpoint`` sense (positive pitch =
 forward, positive roll = towards -y), the dataset's ``action`` column.
@@ -38,9 +44,11 @@ import numpy as np
 
 from crazy_safegil.course import frames
 from crazy_safegil.course.frames import STATE_DIM, STATE_NAMES, TOF_MAX_M, TOF_NAMES, TOF_ZONES
+from crazy_safegil.dataset import tofmemory
 from crazy_safegil.errors import UserError
 
-SOURCES = STATE_NAMES + TOF_NAMES
+MEMORY_NAMES = tofmemory.FEATURES
+SOURCES = STATE_NAMES + TOF_NAMES + MEMORY_NAMES
 SOURCE_DOC = {
     "x": ("m", "stateEstimate.x, world frame, forward"),
     "y": ("m", "stateEstimate.y, world frame, left positive"),
@@ -54,10 +62,14 @@ SOURCE_DOC = {
     **{f"d{i}": ("m", f"ToF zone {i} ({'leftmost' if i == 0 else 'rightmost' if i == 7 else 'from the left'}), "
                       f"tofrow.d{i} / 1000, clipped to [0, {TOF_MAX_M:g}]; {TOF_MAX_M:g} = nothing")
        for i in range(TOF_ZONES)},
+    "seen_m": ("m", f"ToF memory: distance to the nearest hit of the last {tofmemory.MEMORY_S:g} s, "
+                    f"{TOF_MAX_M:g} = none (dataset.tofmemory)"),
+    "seen_ux": ("1", "ToF memory: world-frame x of the unit vector to that hit, 0 = none"),
+    "seen_uy": ("1", "ToF memory: world-frame y of the unit vector to that hit, 0 = none"),
 }
-GROUPS = {"tof": TOF_NAMES, "state": STATE_NAMES, "pos": ("x", "y", "z"), "vel": ("vx", "vy", "vz"),
-          "att": ("roll", "pitch", "yaw")}
-DEFAULT_FEATURES = ("y", "vx", "vy") + GROUPS["tof"]
+GROUPS = {"tof": TOF_NAMES, "seen": MEMORY_NAMES, "state": STATE_NAMES, "pos": ("x", "y", "z"),
+          "vel": ("vx", "vy", "vz"), "att": ("roll", "pitch", "yaw")}
+DEFAULT_FEATURES = ("y", "vx", "vy") + GROUPS["tof"] + GROUPS["seen"]
 OUTPUTS = ("roll", "pitch")
 OUTPUTS_DOC = "cflib send_setpoint sense: positive pitch = forward, positive roll = towards -y"
 
@@ -94,20 +106,32 @@ def source_index(features) -> list[int]:
     return [SOURCES.index(f) for f in features]
 
 
-def raw_from_dataset(state: np.ndarray, tof_m: np.ndarray) -> np.ndarray:
-    """Dataset columns (observation.state [N,9] user sense, observation.tof [N,8] m) -> sources [N,17]."""
-    return np.concatenate([np.asarray(state, np.float32),
-                           np.clip(np.asarray(tof_m, np.float32), 0.0, TOF_MAX_M)], axis=1)
+def raw_from_dataset(state: np.ndarray, tof_m: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
+    """Dataset columns (observation.state [N,9] user sense, observation.tof [N,8] m) -> sources [N,20].
+    episode [N]: the frames' episode ids (each episode in frame order; None: one episode), over
+    which the ToF memory is replayed from each episode's first frame."""
+    s = np.asarray(state, np.float32).reshape(-1, STATE_DIM)
+    t = np.clip(np.asarray(tof_m, np.float32).reshape(-1, TOF_ZONES), 0.0, TOF_MAX_M)
+    ep = np.zeros(len(s), np.int64) if episode is None else np.asarray(episode)
+    mem = tofmemory.episodes_features(s[:, frames.X], s[:, frames.Y], s[:, frames.YAW], t, ep)
+    return np.concatenate([s, t, mem], axis=1)
 
 
-def raw_from_log(state_log: np.ndarray, tof_mm: np.ndarray) -> np.ndarray:
+def raw_from_log(state_log: np.ndarray, tof_mm: np.ndarray, memory: tofmemory.ToFMemory | None = None
+                 ) -> np.ndarray:
     """What the onboard app reads (stateEstimate in the firmware's log sense: pitch positive = nose up;
-    tofrow in mm) -> sources [N,17]. Mirrors policy_features() of the generated C."""
+    tofrow in mm) -> sources [N,20]. Mirrors policy_features() of the generated C. memory: the
+    drones' ToF memory, advanced by this call (one call per 10 ms step); None: the memory
+    sources are NaN, so a policy that reads them falls back to level hover."""
     s = np.array(state_log, dtype=np.float32, copy=True).reshape(-1, STATE_DIM)
     s[:, _PITCH] = frames.user_pitch(s[:, _PITCH])
     t = np.minimum(np.asarray(tof_mm, dtype=np.float32).reshape(-1, TOF_ZONES) * np.float32(0.001),
                    np.float32(TOF_MAX_M))
-    return np.concatenate([s, t], axis=1)
+    if memory is None:
+        mem = np.full((len(s), len(MEMORY_NAMES)), np.nan, np.float32)
+    else:
+        mem = memory.step(s[:, frames.X], s[:, frames.Y], s[:, frames.YAW], t)
+    return np.concatenate([s, t, mem], axis=1)
 
 
 def record_from_log(values: dict) -> tuple[list[float], list[float]]:

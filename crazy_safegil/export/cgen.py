@@ -13,8 +13,11 @@ given, so the same run always gives the same bytes.
 """
 from __future__ import annotations
 
+import numpy as np
+
 from crazy_safegil.course.body import MAX_TILT_DEG
-from crazy_safegil.course.frames import STATE_LOG_VARS, TOF_LOG_VARS
+from crazy_safegil.course.frames import STATE_LOG_VARS, TOF_LOG_VARS, tof_zone_angles_rad
+from crazy_safegil.dataset import tofmemory
 from crazy_safegil.dataset.observation import SOURCE_DOC, SOURCES, STATE_DIM, TOF_MAX_M, TOF_ZONES
 from crazy_safegil.export import ExportError
 from crazy_safegil.export.cmlp import c_array, c_float, describe, forward_source, header_block, weights_file
@@ -65,6 +68,12 @@ def _header(p: FoldedPolicy, meta: dict) -> str:
  * vz, roll, pitch, yaw in the firmware's log convention (pitch positive = nose up; it is
  * negated into the user sense) and the ToF row tofrow.d0..d7 in mm (d0 leftmost; converted
  * to m and clipped to [0, {TOF_MAX_M:g}]). POLICY_STATE_LAYOUT identifies that layout.
+ * It also advances the ToF memory (crazy_safegil.dataset.tofmemory): every POLICY_MEMORY_EVERY-th
+ * call it stores the row's hits as world points, keeps the last POLICY_MEMORY_SLOTS rows
+ * ({tofmemory.MEMORY_S:g} s at 100 Hz), and gives the distance to the nearest kept hit and the unit
+ * vector to it (seen_m, seen_ux, seen_uy; {TOF_MAX_M:g}, 0, 0 when none is nearer than {TOF_MAX_M:g} m;
+ * NaN when x, y or yaw is not finite). Call it once per 10 ms step; policy_memory_reset() at the
+ * start of each flight.
  * policy_command() runs features + forward + checks and gives the setpoint angles, capped to
  * +-max_angle_deg (itself capped to [0, POLICY_ANGLE_LIMIT_DEG]); on a non-finite input or
  * output it returns 0 with roll = pitch = 0 (the caller flies level hover).
@@ -94,6 +103,17 @@ def _header(p: FoldedPolicy, meta: dict) -> str:
 #define POLICY_TOF_LOG_GROUP {tof_group}
 #define POLICY_TOF_LOG_NAMES {tof_names}
 
+#define POLICY_MEMORY_SLOTS {tofmemory.SLOTS}
+#define POLICY_MEMORY_EVERY {tofmemory.SAMPLE_EVERY}
+
+/* The ToF memory of one drone (about {tofmemory.SLOTS * TOF_ZONES * 9 // 1024 + 1} KiB). */
+typedef struct {{
+    float x[POLICY_MEMORY_SLOTS][POLICY_TOF_ZONES];     /* stored hits, world frame (m) */
+    float y[POLICY_MEMORY_SLOTS][POLICY_TOF_ZONES];
+    uint8_t hit[POLICY_MEMORY_SLOTS][POLICY_TOF_ZONES]; /* 1: a hit in range was stored there */
+    uint32_t calls;                                     /* policy_features calls since the reset */
+}} policy_memory_t;
+
 /* input k reads source policy_input_source[k] (POLICY_SRC_*) */
 extern const uint8_t policy_input_source[POLICY_INPUT_DIM];
 
@@ -106,8 +126,10 @@ typedef struct {{
     uint8_t valid;                    /* 1: policy output used; 0: fallback to level */
 }} policy_io_t;
 
-void policy_features(const float *state_log, const uint16_t *tof_mm, float *in);
-int policy_command(const float *state_log, const uint16_t *tof_mm, float max_angle_deg, policy_io_t *io);
+void policy_memory_reset(policy_memory_t *mem);
+void policy_features(const float *state_log, const uint16_t *tof_mm, policy_memory_t *mem, float *in);
+int policy_command(const float *state_log, const uint16_t *tof_mm, float max_angle_deg, policy_memory_t *mem,
+                   policy_io_t *io);
 
 #endif /* SAFEGIL_POLICY_H */
 """
@@ -120,7 +142,119 @@ def _weights(p: FoldedPolicy) -> str:
 
 
 POLICY_API = r"""
-void policy_features(const float *state_log, const uint16_t *tof_mm, float *in)
+/* sin and cos of an angle in degrees without libm: reduced to [-45, 45] deg by quadrant, then
+ * Taylor polynomials (abs error below 4e-7 there). |deg| is limited to 1e6 first. */
+static void policy_sincos_deg(float deg, float *s, float *c)
+{
+    float r, r2, sr, cr;
+    int32_t q;
+    if (deg > 1.0e6f) {
+        deg = 1.0e6f;
+    } else if (deg < -1.0e6f) {
+        deg = -1.0e6f;
+    }
+    q = (int32_t)(deg / 90.0f + (deg >= 0.0f ? 0.5f : -0.5f));
+    r = (deg - 90.0f * (float)q) * 0.017453292519943295f;
+    r2 = r * r;
+    sr = r * (1.0f - r2 * (1.0f / 6.0f - r2 * (1.0f / 120.0f - r2 * (1.0f / 5040.0f))));
+    cr = 1.0f - r2 * (0.5f - r2 * (1.0f / 24.0f - r2 * (1.0f / 720.0f - r2 * (1.0f / 40320.0f))));
+    switch (q & 3) {
+    case 0: *s = sr; *c = cr; break;
+    case 1: *s = cr; *c = -sr; break;
+    case 2: *s = -sr; *c = -cr; break;
+    default: *s = -cr; *c = sr; break;
+    }
+}
+
+/* sqrt of v >= 0 without libm: an exponent-halving first guess, then Newton steps (to 1 ulp). */
+static float policy_sqrt(float v)
+{
+    union {
+        float f;
+        uint32_t u;
+    } b;
+    float y;
+    int i;
+    if (!(v > 0.0f)) {
+        return 0.0f;
+    }
+    b.f = v;
+    b.u = (b.u >> 1) + 0x1fbb4000u;
+    y = b.f;
+    for (i = 0; i < 4; ++i) {
+        y = 0.5f * (y + v / y);
+    }
+    return y;
+}
+
+void policy_memory_reset(policy_memory_t *mem)
+{
+    int s, k;
+    for (s = 0; s < POLICY_MEMORY_SLOTS; ++s) {
+        for (k = 0; k < POLICY_TOF_ZONES; ++k) {
+            mem->x[s][k] = 0.0f;
+            mem->y[s][k] = 0.0f;
+            mem->hit[s][k] = 0;
+        }
+    }
+    mem->calls = 0;
+}
+
+/* One step of the ToF memory (dataset.tofmemory): store this row if it is a sampling step, then
+ * seen[] = distance to the nearest kept hit (m) and the unit vector to it. */
+static void policy_memory_step(policy_memory_t *mem, const float *src, float *seen)
+{
+    const float x = src[POLICY_SRC_X], y = src[POLICY_SRC_Y], yaw = src[POLICY_SRC_YAW];
+    const int ok = policy_finite(x) && policy_finite(y) && policy_finite(yaw);
+    float best = POLICY_TOF_MAX_M * POLICY_TOF_MAX_M, bx = 0.0f, by = 0.0f;
+    int s, k, found = 0;
+    if (mem->calls % POLICY_MEMORY_EVERY == 0u) {
+        const int slot = (int)((mem->calls / POLICY_MEMORY_EVERY) % POLICY_MEMORY_SLOTS);
+        float sy = 0.0f, cy = 1.0f;
+        if (ok) {
+            policy_sincos_deg(yaw, &sy, &cy);
+        }
+        for (k = 0; k < POLICY_TOF_ZONES; ++k) {
+            const float d = src[POLICY_SRC_D0 + k];
+            const float ux = cy * policy_zone_cos[k] - sy * policy_zone_sin[k];
+            const float uy = sy * policy_zone_cos[k] + cy * policy_zone_sin[k];
+            mem->hit[slot][k] = (uint8_t)(ok && d > 0.0f && d < POLICY_TOF_MAX_M);
+            mem->x[slot][k] = x + d * ux;
+            mem->y[slot][k] = y + d * uy;
+        }
+    }
+    mem->calls += 1u;
+    if (!ok) {
+        seen[0] = seen[1] = seen[2] = policy_nan();
+        return;
+    }
+    for (s = 0; s < POLICY_MEMORY_SLOTS; ++s) {
+        for (k = 0; k < POLICY_TOF_ZONES; ++k) {
+            if (mem->hit[s][k]) {
+                const float dx = mem->x[s][k] - x, dy = mem->y[s][k] - y;
+                const float d2 = dx * dx + dy * dy;
+                if (d2 < best) {
+                    best = d2;
+                    bx = dx;
+                    by = dy;
+                    found = 1;
+                }
+            }
+        }
+    }
+    if (found) {
+        const float r = policy_sqrt(best);
+        seen[0] = r;
+        seen[1] = bx / r;
+        seen[2] = by / r;
+    } else {
+        seen[0] = POLICY_TOF_MAX_M;
+        seen[1] = 0.0f;
+        seen[2] = 0.0f;
+    }
+}
+
+void policy_features(const float *state_log, const uint16_t *tof_mm, policy_memory_t *mem, float *in)
 {
     float src[POLICY_NUM_SOURCES];
     int k;
@@ -132,6 +266,7 @@ void policy_features(const float *state_log, const uint16_t *tof_mm, float *in)
         float m = (float)tof_mm[k] * 0.001f;
         src[POLICY_SRC_D0 + k] = m > POLICY_TOF_MAX_M ? POLICY_TOF_MAX_M : m;
     }
+    policy_memory_step(mem, src, src + POLICY_SRC_SEEN_M);
     for (k = 0; k < POLICY_INPUT_DIM; ++k) {
         in[k] = src[policy_input_source[k]];
     }
@@ -142,11 +277,12 @@ static float policy_cap(float v, float cap)
     return v > cap ? cap : (v < -cap ? -cap : v);
 }
 
-int policy_command(const float *state_log, const uint16_t *tof_mm, float max_angle_deg, policy_io_t *io)
+int policy_command(const float *state_log, const uint16_t *tof_mm, float max_angle_deg, policy_memory_t *mem,
+                   policy_io_t *io)
 {
     float cap = max_angle_deg;
     int o, ok = 1;
-    policy_features(state_log, tof_mm, io->in);
+    policy_features(state_log, tof_mm, mem, io->in);
     policy_forward(io->in, io->out);
     if (!(cap > 0.0f)) {
         cap = 0.0f;                       /* negative or NaN cap: no tilt */
@@ -170,10 +306,14 @@ int policy_command(const float *state_log, const uint16_t *tof_mm, float max_ang
 }
 """
 
+# the zones' view directions (body frame), rotated by yaw on board
+ZONE_TABLES = (c_array("policy_zone_cos", np.cos(tof_zone_angles_rad()), size="POLICY_TOF_ZONES")
+               + c_array("policy_zone_sin", np.sin(tof_zone_angles_rad()), size="POLICY_TOF_ZONES"))
+
 POLICY_C = ("/* policy.c - forward pass and onboard logic of the SAFE-GIL policy (generated by `safegil export`;\n"
             " * do not edit). C99, float only, no C library, no malloc, no recursion, fixed static buffers.\n"
             " * See policy.h. */\n"
-            '#include "policy.h"\n\n' + forward_source("policy") + POLICY_API)
+            '#include "policy.h"\n\n' + forward_source("policy") + "\n" + ZONE_TABLES + POLICY_API)
 
 
 def generate_c(policy: FoldedPolicy, meta: dict | None = None) -> dict[str, str]:

@@ -20,8 +20,10 @@ C_FILES = ("policy.h", "policy_weights.c", "policy.c")
 SHIM = r"""#include "policy.h"
 
 void policy_forward_batch(int n, const float *in, float *out);
+int policy_memory_bytes(void);
+void policy_memory_reset_batch(int n, policy_memory_t *mem);
 void policy_command_batch(int n, const float *state_log, const uint16_t *tof_mm, float max_angle_deg,
-                          float *cmd, int32_t *valid, float *outputs);
+                          policy_memory_t *mem, float *cmd, int32_t *valid, float *outputs);
 
 void policy_forward_batch(int n, const float *in, float *out)
 {
@@ -31,14 +33,27 @@ void policy_forward_batch(int n, const float *in, float *out)
     }
 }
 
+int policy_memory_bytes(void)
+{
+    return (int)sizeof(policy_memory_t);
+}
+
+void policy_memory_reset_batch(int n, policy_memory_t *mem)
+{
+    int k;
+    for (k = 0; k < n; ++k) {
+        policy_memory_reset(mem + k);
+    }
+}
+
 void policy_command_batch(int n, const float *state_log, const uint16_t *tof_mm, float max_angle_deg,
-                          float *cmd, int32_t *valid, float *outputs)
+                          policy_memory_t *mem, float *cmd, int32_t *valid, float *outputs)
 {
     policy_io_t io;
     int k, o;
     for (k = 0; k < n; ++k) {
         valid[k] = policy_command(state_log + POLICY_STATE_DIM * k, tof_mm + POLICY_TOF_ZONES * k, max_angle_deg,
-                                  &io);
+                                  mem + k, &io);
         cmd[2 * k] = io.roll_deg;
         cmd[2 * k + 1] = io.wire_pitch_deg;
         for (o = 0; o < POLICY_OUTPUT_DIM; ++o) {
@@ -81,8 +96,23 @@ class CPolicy:
         i32p = np.ctypeslib.ndpointer(np.int32, flags="C_CONTIGUOUS")
         self.lib.policy_forward_batch.argtypes = [ctypes.c_int, f32p, f32p]
         self.lib.policy_forward_batch.restype = None
-        self.lib.policy_command_batch.argtypes = [ctypes.c_int, f32p, u16p, ctypes.c_float, f32p, i32p, f32p]
+        u8p = np.ctypeslib.ndpointer(np.uint8, flags="C_CONTIGUOUS")
+        self.lib.policy_command_batch.argtypes = [ctypes.c_int, f32p, u16p, ctypes.c_float, u8p, f32p, i32p, f32p]
         self.lib.policy_command_batch.restype = None
+        self.lib.policy_memory_bytes.argtypes = []
+        self.lib.policy_memory_bytes.restype = ctypes.c_int
+        self.lib.policy_memory_reset_batch.argtypes = [ctypes.c_int, u8p]
+        self.lib.policy_memory_reset_batch.restype = None
+        self._memory_bytes = int(self.lib.policy_memory_bytes())
+        self.memory = None          # the ToF memory of each drone (policy_memory_t), set by reset()
+
+    def reset(self, n: int) -> None:
+        """Empty ToF memories for n drones: the start of their flights."""
+        # 8-byte aligned (the struct holds floats and a uint32)
+        words = np.zeros(-(-n * self._memory_bytes // 8), np.uint64)
+        self.memory = words.view(np.uint8)[:n * self._memory_bytes]
+        self.lib.policy_memory_reset_batch(n, self.memory)
+        self._n = n
 
     def forward(self, x) -> np.ndarray:
         """policy_forward on each row of x [N, n_in] (float32) -> [N, n_out]."""
@@ -93,14 +123,18 @@ class CPolicy:
 
     def command(self, state_log, tof_mm, max_angle_deg: float):
         """policy_command on rows: state_log [N, 9] (firmware log convention), tof_mm [N, 8] ->
-        (roll_deg [N], wire_pitch_deg [N], valid [N] bool, raw outputs [N, 2])."""
+        (roll_deg [N], wire_pitch_deg [N], valid [N] bool, raw outputs [N, 2]). Each call is one
+        10 ms step of N drones and advances their ToF memories; the first call, or one with another
+        N, starts them empty (`reset`)."""
         s = np.ascontiguousarray(np.asarray(state_log, np.float32).reshape(-1, STATE_DIM))
         t = np.ascontiguousarray(np.clip(np.asarray(tof_mm), 0, 65535).astype(np.uint16).reshape(-1, TOF_ZONES))
         n = s.shape[0]
         if t.shape[0] != n:
             raise ValueError(f"state_log has {n} rows, tof_mm {t.shape[0]}")
+        if self.memory is None or self._n != n:
+            self.reset(n)
         cmd = np.empty((n, 2), np.float32)
         valid = np.empty(n, np.int32)
         outs = np.empty((n, self.n_out), np.float32)
-        self.lib.policy_command_batch(n, s, t, float(max_angle_deg), cmd, valid, outs)
+        self.lib.policy_command_batch(n, s, t, float(max_angle_deg), self.memory, cmd, valid, outs)
         return cmd[:, 0], cmd[:, 1], valid.astype(bool), outs

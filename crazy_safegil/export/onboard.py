@@ -19,7 +19,9 @@ import torch
 
 from crazy_safegil.course import frames
 from crazy_safegil.course.body import MAX_TILT_DEG
+from crazy_safegil.course.frames import STATE_DIM
 from crazy_safegil.dataset.observation import raw_from_log, source_index
+from crazy_safegil.dataset.tofmemory import ToFMemory
 from crazy_safegil.export.host import CPolicy
 from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp
 
@@ -41,6 +43,7 @@ class OnboardPolicyApp(OnboardApp):
 
     def step(self, inputs: AppInputs) -> AppCommand | None:
         if not self.enabled:
+            self.policy.memory = None       # as the firmware app: the ToF memory restarts when enabled
             return None
         roll, wire_pitch, valid, _ = self.policy.command(inputs.state, inputs.tof_mm, self.max_angle_deg)
         self.steps += 1
@@ -61,11 +64,15 @@ class TorchPolicyApp(OnboardApp):
     def __init__(self, model, features, z_m: float, max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG):
         self.model = model.eval()
         self.idx = source_index(features)
+        self.memory = None      # the drones' ToF memory, started at the first step (as the C's)
         self.z_m = float(z_m)
         self.max_angle_deg = float(max_angle_deg)
 
     def step(self, inputs: AppInputs) -> AppCommand:
-        x = raw_from_log(inputs.state, inputs.tof_mm)[:, self.idx]
+        n = np.asarray(inputs.state).reshape(-1, STATE_DIM).shape[0]
+        if self.memory is None or self.memory.n != n:
+            self.memory = ToFMemory(n)
+        x = raw_from_log(inputs.state, inputs.tof_mm, self.memory)[:, self.idx]
         threads = torch.get_num_threads()
         torch.set_num_threads(1)       # tiny batches: extra threads only spin (40x slower on a busy machine)
         try:

@@ -88,7 +88,7 @@ class PolicyMLP(nn.Module):
 # ---------------------------------------------------------------------- data
 @dataclass
 class Demonstrations:
-    raw: np.ndarray          # [N, 17] sources
+    raw: np.ndarray          # [N, 20] sources (observation.SOURCES)
     action: np.ndarray       # [N, 2] deg
     episode: np.ndarray      # [N] global episode id
     episodes: list[dict]     # per global id: dataset, episode_index, scene, outcome, length
@@ -129,7 +129,8 @@ def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int |
         act = store.column(table, "action").astype(np.float32)
         ep = store.column(table, "episode_index")
         bad = store.column(table, "flag.crashed").astype(bool) | store.column(table, "flag.link_lost").astype(bool)
-        raw = raw_from_dataset(state, tof)
+        # the ToF memory replays each episode from its first frame, before any frame is dropped
+        raw = raw_from_dataset(state, tof, ep)
         ok = np.isfinite(raw).all(1) & np.isfinite(act).all(1) & ~bad
         dropped["bad_frames"] += int((~ok).sum())
         by_index = {e["episode_index"]: e for e in keep}

@@ -3,7 +3,8 @@
  *
  * Every 10 ms (100 Hz) the app reads the state estimate (stateEstimate.*) and the 8-zone ToF row
  * of its own VL53L5CX driver (tof_vl53l5cx.c, also logged as tofrow.d0..d7 in mm), runs the
- * generated policy (policy_command: features, forward pass, angle cap, input and output checks)
+ * generated policy (policy_command: features with the ToF memory, forward pass, angle cap, input and
+ * output checks; the memory is emptied each time the policy is enabled)
  * and sends an attitude setpoint with height hold (as a zdistance setpoint: roll, pitch absolute,
  * yaw rate 0, z absolute) through commanderSetSetpoint. In the same loop it runs the on-board
  * guidance (guide_app.c) when that is built in and switched on.
@@ -49,6 +50,7 @@ static float maxAngle = 15.0f;
 static float height = 0.5f;
 
 static policy_io_t io;
+static policy_memory_t memory;        /* the ToF memory (policy.h), emptied each time the policy takes over */
 static uint8_t valid = 0;
 static uint32_t fallbacks = 0;
 static uint16_t inferenceUs = 0;
@@ -107,6 +109,9 @@ void appMain()
       }
       continue;
     }
+    if (!wasEnabled) {
+      policy_memory_reset(&memory);
+    }
     wasEnabled = true;
     float z = height;
     if (!(z >= HEIGHT_MIN_M)) {
@@ -117,7 +122,7 @@ void appMain()
     levelHover(&setpoint, z);
     if (stateOk && tofVl53l5cxLatest(tofMm)) {
       uint64_t t0 = usecTimestamp();
-      valid = (uint8_t)policy_command(stateLog, tofMm, maxAngle, &io);
+      valid = (uint8_t)policy_command(stateLog, tofMm, maxAngle, &memory, &io);
       uint64_t dt = usecTimestamp() - t0;
       inferenceUs = dt > 65535u ? 65535u : (uint16_t)dt;
     } else {
@@ -191,6 +196,15 @@ SAFEGIL_LOG_IN(15)
 #endif
 #if POLICY_INPUT_DIM > 16
 SAFEGIL_LOG_IN(16)
+#endif
+#if POLICY_INPUT_DIM > 17
+SAFEGIL_LOG_IN(17)
+#endif
+#if POLICY_INPUT_DIM > 18
+SAFEGIL_LOG_IN(18)
+#endif
+#if POLICY_INPUT_DIM > 19
+SAFEGIL_LOG_IN(19)
 #endif
 LOG_ADD(LOG_FLOAT, out0, &io.out[0])
 LOG_ADD(LOG_FLOAT, out1, &io.out[1])

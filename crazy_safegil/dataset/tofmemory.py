@@ -1,0 +1,139 @@
+"""The ToF memory: the nearest obstacle the ToF row has seen in the last 2 s, as a policy input.
+
+Why: the VL53L5CX row looks 45 deg wide, straight ahead. A drone passing between two cylinders
+has them beside it, outside that view, for the last 0.3-0.5 m before the closest approach. On
+the unseen w22c course, whose gaps are 0.16 m narrower than w22's, nearly every collision of the
+policies without memory was with a cylinder of the row the drone was passing through (measured
+on the demo's flights: 110 of 133 BC crashes, 132 of 140 SAFE-GIL crashes on the same cylinder,
+at its side facing the gap). The policy saw it on the approach and forgot it. The memory keeps
+what was seen where it was seen (world frame, from the state estimate), so the policy knows the
+geometry it is passing.
+
+Definition, identical here, offline over an episode's frames (`episode_features`), online for N
+drones (`ToFMemory`) and in the generated C (`crazy_safegil.export.cgen`, policy_memory_t):
+
+- every SAMPLE_EVERY-th step since the start of the episode (steps 0, 5, 10, ... of 100 Hz, so
+  at 20 Hz, above the ToF's 15 Hz), the hits of that step's row are stored: zone k's reading
+  d_k (m) with 0 < d_k < TOF_MAX_M is the world point (x, y) + d_k (cos a_k, sin a_k), with
+  a_k = yaw + the zone's centre angle (`course.frames.tof_zone_angles_rad`, d0 leftmost);
+- the last SLOTS stored rows are kept (SLOTS x SAMPLE_EVERY = 200 steps = 2 s);
+- the inputs, after storing: `seen_m`, the distance (m) from (x, y) to the nearest kept hit, and
+  `seen_ux`, `seen_uy`, the world-frame unit vector towards it; (TOF_MAX_M, 0, 0) when nothing
+  is kept or the nearest is TOF_MAX_M or farther;
+- a step whose x, y or yaw is not finite stores no hit (on a sampling step its slot is emptied)
+  and gives NaN inputs, so the policy falls back to level hover.
+
+x, y (m) and yaw (deg) are the state estimate's, the same numbers the other inputs come from.
+Arithmetic is float32, as on board.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from crazy_safegil.course import frames
+from crazy_safegil.course.frames import TOF_MAX_M, TOF_ZONES
+
+SAMPLE_EVERY = 5          # steps of 10 ms between stored rows
+SLOTS = 40                # stored rows kept: 2 s of memory
+MEMORY_S = SLOTS * SAMPLE_EVERY * 0.01
+FEATURES = ("seen_m", "seen_ux", "seen_uy")
+NOTHING = (TOF_MAX_M, 0.0, 0.0)
+
+_F = np.float32
+_ZONE_COS = np.cos(frames.tof_zone_angles_rad()).astype(_F)
+_ZONE_SIN = np.sin(frames.tof_zone_angles_rad()).astype(_F)
+
+
+def hits(x_m, y_m, yaw_deg, tof_m) -> tuple[np.ndarray, np.ndarray]:
+    """World points of one ToF row per drone: ([N, 8, 2] m, [N, 8] bool: a hit in range)."""
+    x, y = np.asarray(x_m, _F).reshape(-1, 1), np.asarray(y_m, _F).reshape(-1, 1)
+    yaw = np.radians(np.asarray(yaw_deg, np.float64)).reshape(-1, 1)
+    with np.errstate(invalid="ignore"):
+        c, s = np.cos(yaw).astype(_F), np.sin(yaw).astype(_F)
+    d = np.asarray(tof_m, _F).reshape(-1, TOF_ZONES)
+    # the zone's direction: the body-frame one turned by yaw (cos(a + b) = ..., as the C does)
+    ux, uy = c * _ZONE_COS - s * _ZONE_SIN, s * _ZONE_COS + c * _ZONE_SIN
+    pts = np.stack([x + d * ux, y + d * uy], -1).astype(_F)
+    with np.errstate(invalid="ignore"):
+        return pts, (d > 0) & (d < _F(TOF_MAX_M)) & _finite(x, y, yaw)
+
+
+def _finite(x, y, yaw) -> np.ndarray:
+    return np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
+
+
+def nearest(x_m, y_m, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """[N, 3] (seen_m, seen_ux, seen_uy) from points [N, P, 2] and their validity [N, P]
+    (rows whose x or y is not finite: NaN)."""
+    x, y = np.asarray(x_m, _F).reshape(-1, 1), np.asarray(y_m, _F).reshape(-1, 1)
+    with np.errstate(invalid="ignore"):
+        dx, dy = pts[..., 0] - x, pts[..., 1] - y
+        d2 = np.where(valid, dx * dx + dy * dy, np.inf).astype(_F)
+    j = d2.argmin(1)
+    k = np.arange(len(d2))
+    r = np.sqrt(d2[k, j]).astype(_F)
+    out = np.empty((len(d2), 3), _F)
+    near = r < _F(TOF_MAX_M)
+    out[:] = NOTHING
+    out[near, 0] = r[near]
+    out[near, 1] = dx[k, j][near] / r[near]
+    out[near, 2] = dy[k, j][near] / r[near]
+    out[~(np.isfinite(x) & np.isfinite(y))[:, 0]] = np.nan
+    return out
+
+
+class ToFMemory:
+    """The memory of N drones flown side by side, one `step` per 10 ms control step."""
+
+    def __init__(self, n: int = 1):
+        self.reset(n)
+
+    def reset(self, n: int) -> None:
+        self.n, self.calls = int(n), 0
+        self.pts = np.zeros((self.n, SLOTS, TOF_ZONES, 2), _F)
+        self.valid = np.zeros((self.n, SLOTS, TOF_ZONES), bool)
+
+    def step(self, x_m, y_m, yaw_deg, tof_m) -> np.ndarray:
+        """Store this step's row if it is a sampling step, then [N, 3] (seen_m, seen_ux, seen_uy)."""
+        if self.calls % SAMPLE_EVERY == 0:
+            slot = (self.calls // SAMPLE_EVERY) % SLOTS
+            self.pts[:, slot], self.valid[:, slot] = hits(x_m, y_m, yaw_deg, tof_m)
+        self.calls += 1
+        out = nearest(x_m, y_m, self.pts.reshape(self.n, -1, 2), self.valid.reshape(self.n, -1))
+        out[~np.isfinite(np.asarray(yaw_deg, _F).reshape(-1))] = np.nan
+        return out
+
+
+def episode_features(x_m, y_m, yaw_deg, tof_m) -> np.ndarray:
+    """[T, 3] memory inputs along one episode's frames (100 Hz, in order, from its first frame):
+    the numbers `ToFMemory.step` gives frame by frame, computed at once."""
+    x, y = np.asarray(x_m, _F).reshape(-1), np.asarray(y_m, _F).reshape(-1)
+    t = len(x)
+    if t == 0:
+        return np.zeros((0, 3), _F)
+    pts, ok = hits(x, y, yaw_deg, tof_m)                          # [T, 8, 2], [T, 8]
+    last = np.arange(t) - np.arange(t) % SAMPLE_EVERY              # the newest stored row at each step
+    rows = last[:, None] - SAMPLE_EVERY * np.arange(SLOTS)[None]   # [T, SLOTS] frames kept
+    kept = rows >= 0
+    rows = np.clip(rows, 0, None)
+    out = np.empty((t, 3), _F)
+    for a in range(0, t, 2048):                                    # bounded temporaries
+        b = min(t, a + 2048)
+        p = pts[rows[a:b]].reshape(b - a, -1, 2)
+        v = (ok[rows[a:b]] & kept[a:b, :, None]).reshape(b - a, -1)
+        out[a:b] = nearest(x[a:b], y[a:b], p, v)
+    out[~np.isfinite(np.asarray(yaw_deg, _F).reshape(-1))] = np.nan
+    return out
+
+
+def episodes_features(x_m, y_m, yaw_deg, tof_m, episode) -> np.ndarray:
+    """`episode_features` of every episode in frames [N] whose episode ids are `episode` [N] (each
+    episode's frames in order; the memory starts empty at each episode's first frame)."""
+    ep = np.asarray(episode).reshape(-1)
+    out = np.empty((len(ep), 3), _F)
+    x, y, yaw = (np.asarray(v).reshape(-1) for v in (x_m, y_m, yaw_deg))
+    tof = np.asarray(tof_m).reshape(-1, TOF_ZONES)
+    for e in np.unique(ep):
+        m = np.nonzero(ep == e)[0]
+        out[m] = episode_features(x[m], y[m], yaw[m], tof[m])
+    return out
