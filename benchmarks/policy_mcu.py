@@ -131,7 +131,8 @@ def main(argv=None) -> int:
         grow = guidance_row(Path(tmp), tool)
     hdr = (f"{'hidden':>10} {'MACs':>6} {'FLOPs':>7} {'cycles':>7} {'M4F ms':>7} {'flash B':>8} {'RAM B':>6} "
            f"{'host C us':>9} {'torch us':>8} {'ORT us':>7}")
-    print("Onboard policy, 11 inputs (y, vx, vy, d0..d7) -> 2 outputs; M4F time = cycle model at 168 MHz")
+    print(f"Onboard policy, {len(DEFAULT_FEATURES)} inputs ({', '.join(DEFAULT_FEATURES)}) -> 2 outputs; "
+          "M4F time = cycle model at 168 MHz (forward pass; the ToF memory's step is not modelled)")
     print(hdr)
     for r in rows:
         print(f"{'x'.join(map(str, r['hidden'])):>10} {r['macs']:>6} {r['flops']:>7} {r['cycles_est']:>7} "
