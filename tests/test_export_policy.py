@@ -236,3 +236,10 @@ def test_cli_export_and_sim_eval(run, tmp_path, capsys):
     assert len(err) == 1 and "not a training run" in err[0]
     assert main(["sim-eval", "--policy-c", str(tmp_path / "nope"), "--scene", "w11"]) == 2
     assert "lacks policy.h" in capsys.readouterr().err
+    old = tmp_path / "old"                                     # an export from before the ToF memory
+    old.mkdir()
+    for f in ("policy.h", "policy_weights.c", "policy.c"):
+        (old / f).write_text((c_dir / f).read_text().replace("policy_memory_t", "policy_state_t"))
+    assert main(["sim-eval", "--policy-c", str(old), "--scene", "w11"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "before the policy's ToF memory" in err[0]

@@ -89,6 +89,9 @@ class CPolicy:
     def __init__(self, c_dir, cc: str | None = None):
         self.c_dir = check_c_dir(c_dir)
         self.n_in, self.n_out = header_dims(self.c_dir)
+        if "policy_memory_t" not in (self.c_dir / "policy.h").read_text():
+            raise ExportError(f"{self.c_dir} was exported before the policy's ToF memory input; regenerate it "
+                              f"with `safegil export RUN --c {self.c_dir}`")
         self.lib = load_shared(self.c_dir, ("policy.c", "policy_weights.c"), SHIM, "policy", ExportError,
                                "regenerate it with `safegil export`", cc)
         f32p = np.ctypeslib.ndpointer(np.float32, flags="C_CONTIGUOUS")
