@@ -107,7 +107,7 @@ class CPolicy:
         self.lib.policy_memory_reset_batch.argtypes = [ctypes.c_int, u8p]
         self.lib.policy_memory_reset_batch.restype = None
         self._memory_bytes = int(self.lib.policy_memory_bytes())
-        self.memory = None          # the ToF memory of each drone (policy_memory_t), set by reset()
+        self.memory, self._n = None, 0  # the ToF memory of each drone (policy_memory_t), set by reset()
 
     def reset(self, n: int) -> None:
         """Empty ToF memories for n drones: the start of their flights."""
