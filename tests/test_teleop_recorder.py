@@ -58,7 +58,13 @@ def test_background_threads_run_below_the_loop_and_rerun_inherits_it(tmp_path):
         q.call(lambda: 1 / 0)
     q.drain()
     def threads() -> dict[int, str]:
-        return {int(t): open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")}
+        out = {}
+        for t in os.listdir("/proc/self/task"):
+            try:
+                out[int(t)] = open(f"/proc/self/task/{t}/comm").read().strip()
+            except FileNotFoundError:        # a thread that ended since the listing (another test's)
+                pass
+        return out
 
     before = threads()                       # other tests' rerun streams may still be alive
     view = FlightView(load_scene("w22"), tmp_path / "f.rrd")
