@@ -38,6 +38,7 @@ from crazy_safegil.dataset.observation import (
     OUTPUTS_DOC,
     SOURCE_DOC,
     TOF_MAX_M,
+    TOF_NAMES,
     parse_features,
     raw_from_dataset,
     source_index,
@@ -260,8 +261,10 @@ def fit(demos: Demonstrations, cfg: TrainConfig, progress=sys.stderr) -> tuple[P
     span = np.maximum(hi - lo, 1e-3)
     in_lo, in_hi = lo - cfg.input_margin * span, hi + cfg.input_margin * span
     for j, f in enumerate(cfg.features):
-        if f.startswith("d"):
+        if f in TOF_NAMES or f == "seen_m":            # distances (m): never below 0 nor beyond the range
             in_lo[j], in_hi[j] = max(0.0, in_lo[j]), min(TOF_MAX_M, in_hi[j])
+        elif f in ("seen_ux", "seen_uy"):              # components of a unit vector
+            in_lo[j], in_hi[j] = max(-1.0, in_lo[j]), min(1.0, in_hi[j])
     with torch.no_grad():
         model.in_lo.copy_(torch.from_numpy(in_lo.astype(np.float32)))
         model.in_hi.copy_(torch.from_numpy(in_hi.astype(np.float32)))
