@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from crazy_safegil.course.frames import TOF_MAX_M, TOF_ZONES
+from crazy_safegil.course.frames import TOF_FOV_DEG, TOF_MAX_M, TOF_ZONES, tof_zone_angles_rad
 from crazy_safegil.course.geometry import cylinder_arrays
 from crazy_safegil.course.scene import Scene
 
@@ -141,11 +141,9 @@ def zrange_mm(state, noise: SensorNoise | None = None, rng: np.random.Generator 
     return np.rint(r).astype(np.uint16)
 
 
-def tof_zone_offsets_rad(n_zones: int = TOF_ZONES, fov_deg: float = 45.0) -> np.ndarray:
-    """Centre angle of each zone relative to the heading (rad, counter-clockwise positive):
-    zone 0 is the leftmost (+y side), zone n-1 the rightmost."""
-    w = math.radians(fov_deg) / n_zones
-    return math.radians(fov_deg) / 2.0 - (np.arange(n_zones) + 0.5) * w
+# Centre angle of each zone relative to the heading (rad, counter-clockwise, zone 0 leftmost): the
+# row's geometry is the policy's input contract too, so it is defined once, in course.frames.
+tof_zone_offsets_rad = tof_zone_angles_rad
 
 
 # The VL53L5CX in 8x8 mode and the row the onboard code makes of it. The firmware app's C
@@ -159,7 +157,7 @@ TOF_MAX_RANGE_MM = round(TOF_MAX_M * 1000)
 
 
 def tof_frame_mm(state, scene: Scene, noise: SensorNoise | None = None, rng: np.random.Generator | None = None,
-                 fov_deg: float = 45.0, max_range_mm: int = TOF_MAX_RANGE_MM) -> tuple[np.ndarray, np.ndarray]:
+                 fov_deg: float = TOF_FOV_DEG, max_range_mm: int = TOF_MAX_RANGE_MM) -> tuple[np.ndarray, np.ndarray]:
     """The 8x8 frame of a forward-facing VL53L5CX as ST's ULD API reports it: (distance_mm int16
     [N, 64], target_status uint8 [N, 64]), zone 8 r + c.
 
@@ -232,7 +230,7 @@ def tof_row_from_frame(distance_mm, status, flip: bool = False) -> np.ndarray:
 
 
 def tof_row_mm(state, scene: Scene, noise: SensorNoise | None = None, rng: np.random.Generator | None = None,
-               fov_deg: float = 45.0, max_range_mm: int = TOF_MAX_RANGE_MM) -> np.ndarray:
+               fov_deg: float = TOF_FOV_DEG, max_range_mm: int = TOF_MAX_RANGE_MM) -> np.ndarray:
     """The 8-zone row of the forward-facing VL53L5CX (mm), uint16 [N, 8]: the 8x8 frame
     (tof_frame_mm) reduced as the onboard app does (tof_row_from_frame).
 
@@ -250,7 +248,7 @@ _CHUNK = 2048
 
 
 def tof_row_one(s: list, scene: Scene, noise: SensorNoise | None = None, rng: np.random.Generator | None = None,
-                fov_deg: float = 45.0, max_range_mm: int = TOF_MAX_RANGE_MM) -> list:
+                fov_deg: float = TOF_FOV_DEG, max_range_mm: int = TOF_MAX_RANGE_MM) -> list:
     """`tof_row_mm` for one drone whose state is a list of 9 floats: the same arithmetic on floats
     and the same random draws (a whole frame's, tested equal), for the frame rows the row is made of
     only (TOF_ROW_FRAME_ROWS); a list of 8 ints (mm)."""

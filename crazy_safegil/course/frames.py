@@ -80,8 +80,8 @@ def planar_acceleration(roll_deg, pitch_deg, g_m_s2: float = 9.81):
     return g_m_s2 * np.tan(np.radians(pitch_deg)), -g_m_s2 * np.tan(np.radians(roll_deg))
 
 
-def tof_zone_angles_rad() -> np.ndarray:
-    """[TOF_ZONES] the centre of each zone's view, rad from the nose, counter-clockwise (d0
-    leftmost: +19.7 deg, d7 rightmost: -19.7 deg)."""
-    w = TOF_FOV_DEG * DEG / TOF_ZONES
-    return TOF_FOV_DEG * DEG / 2.0 - (np.arange(TOF_ZONES) + 0.5) * w
+def tof_zone_angles_rad(n_zones: int = TOF_ZONES, fov_deg: float = TOF_FOV_DEG) -> np.ndarray:
+    """[n_zones] the centre of each zone's view, rad from the nose, counter-clockwise: zone 0 is the
+    leftmost (+y side; +19.7 deg for the row's 8 zones over 45 deg), zone n-1 the rightmost."""
+    w = math.radians(fov_deg) / n_zones
+    return math.radians(fov_deg) / 2.0 - (np.arange(n_zones) + 0.5) * w

@@ -63,8 +63,7 @@ def _finite(x, y, yaw) -> np.ndarray:
 
 
 def nearest(x_m, y_m, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """[N, 3] (seen_m, seen_ux, seen_uy) from points [N, P, 2] and their validity [N, P]
-    (rows whose x or y is not finite: NaN)."""
+    """[N, 3] (seen_m, seen_ux, seen_uy) from points [N, P, 2] and their validity [N, P]."""
     x, y = np.asarray(x_m, _F).reshape(-1, 1), np.asarray(y_m, _F).reshape(-1, 1)
     with np.errstate(invalid="ignore"):
         dx, dy = pts[..., 0] - x, pts[..., 1] - y
@@ -78,7 +77,6 @@ def nearest(x_m, y_m, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
     out[near, 0] = r[near]
     out[near, 1] = dx[k, j][near] / r[near]
     out[near, 2] = dy[k, j][near] / r[near]
-    out[~(np.isfinite(x) & np.isfinite(y))[:, 0]] = np.nan
     return out
 
 
@@ -100,7 +98,7 @@ class ToFMemory:
             self.pts[:, slot], self.valid[:, slot] = hits(x_m, y_m, yaw_deg, tof_m)
         self.calls += 1
         out = nearest(x_m, y_m, self.pts.reshape(self.n, -1, 2), self.valid.reshape(self.n, -1))
-        out[~np.isfinite(np.asarray(yaw_deg, _F).reshape(-1))] = np.nan
+        out[~_finite(*(np.asarray(v, _F).reshape(-1) for v in (x_m, y_m, yaw_deg)))] = np.nan
         return out
 
 
@@ -122,7 +120,7 @@ def episode_features(x_m, y_m, yaw_deg, tof_m) -> np.ndarray:
         p = pts[rows[a:b]].reshape(b - a, -1, 2)
         v = (ok[rows[a:b]] & kept[a:b, :, None]).reshape(b - a, -1)
         out[a:b] = nearest(x[a:b], y[a:b], p, v)
-    out[~np.isfinite(np.asarray(yaw_deg, _F).reshape(-1))] = np.nan
+    out[~_finite(x, y, np.asarray(yaw_deg, _F).reshape(-1))] = np.nan
     return out
 
 
