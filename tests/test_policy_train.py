@@ -161,6 +161,16 @@ def test_train_cli_one_line_errors_and_success(demos, tmp_path, capsys):
     assert main(["train", str(demos), "--out", str(run), "--epochs", "2", "--hidden", "8,8", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "held out" in out and (run / "curves.png").is_file()
+    # The command trains what the library and the demo train: the default inputs (ToF memory
+    # included) and the default weight decay, not an older list of its own.
+    config = json.loads((run / "config.json").read_text())
+    assert tuple(config["features"]) == O.DEFAULT_FEATURES and "seen_m" in config["features"]
+    assert config["train"]["weight_decay"] == P.TrainConfig().weight_decay > 0
+    assert main(["train", str(demos), "--out", str(tmp_path / "r4"), "--epochs", "1", "--hidden", "4",
+                 "--weight-decay", "0", "--features", "y,vx,vy,tof", "--quiet"]) == 0
+    config = json.loads((tmp_path / "r4" / "config.json").read_text())
+    assert config["train"]["weight_decay"] == 0 and len(config["features"]) == 11
+    capsys.readouterr()
     assert main(["train", str(tmp_path / "none"), "--out", str(tmp_path / "r2")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a dataset" in err[0] and "Traceback" not in err[0]

@@ -22,6 +22,7 @@ class DemoConfig:
     # collided 2.8x more on the unseen courses).
     val_frac: float = 0.0
     hidden: tuple[int, ...] = (32, 32, 32)
+    weight_decay: float = 1e-3                 # the trainer's default (train.policy.TrainConfig: why)
     features: tuple[str, ...] | None = None    # policy inputs (None: the trainer's default y, vx, vy, ToF)
     # BC + filter: collect.filter.AttitudeLagFilter on the scene's V(x; 0): the policy's command
     # unless, with the attitude lag modelled, the backup (V's safe control at this lean) could not

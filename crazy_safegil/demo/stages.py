@@ -120,7 +120,8 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
 def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
     from crazy_safegil.train.policy import TrainConfig, train_run
 
-    tcfg = TrainConfig(hidden=cfg.hidden, epochs=cfg.epochs, seed=seed, val_frac=cfg.val_frac)
+    tcfg = TrainConfig(hidden=cfg.hidden, epochs=cfg.epochs, seed=seed, val_frac=cfg.val_frac,
+                       weight_decay=cfg.weight_decay)
     if cfg.features:
         tcfg = replace(tcfg, features=tuple(cfg.features))
     key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg))

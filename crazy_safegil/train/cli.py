@@ -20,10 +20,13 @@ def register(subparsers) -> None:
     p.add_argument("--steps", type=int, help="gradient steps instead of --epochs")
     p.add_argument("--hidden", default=",".join(map(str, d.hidden)), help="hidden widths (default 32,32,32)")
     p.add_argument("--activation", default=d.activation, help="tanh (default) or relu (the C exporter takes both)")
-    p.add_argument("--features", default="y,vx,vy,tof",
-                   help="inputs: names x,y,z,vx,vy,vz,roll,pitch,yaw,d0..d7 or groups tof,state,pos,vel,att")
+    p.add_argument("--features", default=",".join(DEFAULT_FEATURES),
+                   help="inputs: names x,y,z,vx,vy,vz,roll,pitch,yaw,d0..d7,seen_m,seen_ux,seen_uy or groups "
+                        "tof,seen,state,pos,vel,att (default y,vx,vy,tof,seen)")
     p.add_argument("--lr", type=float, default=d.lr)
     p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay,
+                   help=f"L2 penalty on the weights (default {d.weight_decay:g})")
     p.add_argument("--val-frac", type=float, default=d.val_frac, help="fraction of episodes held out")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--include-crashed", action="store_true", help="also learn from episodes that crashed")
@@ -42,6 +45,7 @@ def run(args) -> int:
         raise TrainError(f"--hidden must be comma-separated widths like 32,32,32, got {args.hidden!r}") from None
     cfg = TrainConfig(features=parse_features(args.features), hidden=hidden, activation=args.activation,
                       epochs=args.epochs, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                      weight_decay=args.weight_decay,
                       val_frac=args.val_frac, seed=args.seed, include_crashed=args.include_crashed)
     config = train_run(args.data, args.out, cfg, overwrite=args.overwrite, progress=None if args.quiet else sys.stderr)
     h = config["history"]
