@@ -165,7 +165,7 @@ class TrainConfig:
     # An L2 penalty (Adam's weight_decay) on the weights. On the demo's development pilots and starts
     # (pilot bases 900, 1300, 2100; eval base 30000), 1e-3 lowered SAFE-GIL's collisions on the
     # unseen w22c on all three (52/15/13 % -> 38/10/5 %), with 3e-4 in between; 1e-2 cost the seen
-    # courses (w11 up to 8 %). With none, which training seed was drawn decided more than the data.
+    # courses (w11 up to 8 %).
     weight_decay: float = 1e-3
     val_frac: float = 0.2
     seed: int = 0
