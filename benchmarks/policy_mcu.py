@@ -21,7 +21,8 @@ import onnxruntime as ort
 import torch
 
 from crazy_safegil.course.scene import load_scene
-from crazy_safegil.dataset.observation import DEFAULT_FEATURES
+from crazy_safegil.dataset import tofmemory
+from crazy_safegil.dataset.observation import DEFAULT_FEATURES, MEMORY_NAMES, TOF_ZONES
 from crazy_safegil.export.cross import (
     BUDGET_MS,
     GOAL_FLASH_BYTES,
@@ -31,6 +32,7 @@ from crazy_safegil.export.cross import (
     cross_compile,
     guidance_step_cost,
     layers_of,
+    memory_step_cost,
 )
 from crazy_safegil.export.fold import fold
 from crazy_safegil.export.guidance_c import fold_value_net, generate_c
@@ -132,7 +134,7 @@ def main(argv=None) -> int:
     hdr = (f"{'hidden':>10} {'MACs':>6} {'FLOPs':>7} {'cycles':>7} {'M4F ms':>7} {'flash B':>8} {'RAM B':>6} "
            f"{'host C us':>9} {'torch us':>8} {'ORT us':>7}")
     print(f"Onboard policy, {len(DEFAULT_FEATURES)} inputs ({', '.join(DEFAULT_FEATURES)}) -> 2 outputs; "
-          "M4F time = cycle model at 168 MHz (forward pass; the ToF memory's step is not modelled)")
+          "M4F time = cycle model at 168 MHz (forward pass; the ToF memory's step is below)")
     print(hdr)
     for r in rows:
         print(f"{'x'.join(map(str, r['hidden'])):>10} {r['macs']:>6} {r['flops']:>7} {r['cycles_est']:>7} "
@@ -148,19 +150,25 @@ def main(argv=None) -> int:
           f"batched, single call C {d['host_c_us_single_call']:.1f} us vs torch {d['torch_us_single']:.1f} us "
           f"({d['torch_us_single'] / d['host_c_us_single_call']:.1f}x) vs onnxruntime "
           f"{d['onnxruntime_us_single']:.1f} us")
+    mem = memory_step_cost(tofmemory.SLOTS, TOF_ZONES)
+    uses_memory = any(f in MEMORY_NAMES for f in DEFAULT_FEATURES)
+    policy_ms = d["time_ms_est_168mhz"] + (mem["time_ms_est_168mhz"] if uses_memory else 0.0)
+    print(f"ToF memory step in policy_features (worst call: a sampling step, all {mem['distance_tests']} kept "
+          f"zones hits): {mem['cycles_est']} cycles estimated = {mem['time_ms_est_168mhz']:.3f} ms; the default "
+          f"policy's command = forward + memory = {policy_ms:.3f} ms")
     g = grow
-    total = d["time_ms_est_168mhz"] + g["time_ms_est_168mhz"]
+    total = policy_ms + g["time_ms_est_168mhz"]
     print(f"On-board guidance step ({'x'.join(map(str, g['hidden']))} value net, {g['evaluations']} evaluations + "
           f"4-corner search): {g['macs']} MACs, {g['cycles_est']} cycles estimated ({g['evaluations']} x "
           f"{g['forward_cycles_est']} + search {g['search_cycles_est']}) = {g['time_ms_est_168mhz']:.3f} ms "
           f"at 168 MHz; flash {g.get('flash_bytes', '?')} B, RAM {g.get('ram_bytes', '?')} B; host: C "
           f"{g['host_c_us_step']:.1f} us per step vs onnxruntime {g['onnxruntime_us_step']:.1f} us")
-    print(f"Both in one 100 Hz step: policy {d['time_ms_est_168mhz']:.3f} ms + guidance "
+    print(f"Both in one 100 Hz step: policy with its memory {policy_ms:.3f} ms + guidance "
           f"{g['time_ms_est_168mhz']:.3f} ms = {total:.3f} ms of the {BUDGET_MS:.0f} ms budget "
           f"({total / BUDGET_MS:.0%})")
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"rows": rows, "guidance": g}, indent=2) + "\n")
+    out.write_text(json.dumps({"rows": rows, "memory_step": mem, "guidance": g}, indent=2) + "\n")
     print(f"wrote {out}")
     return 0 if ok_t and ok_f and total < BUDGET_MS else 1
 

@@ -14,7 +14,7 @@ from torch import nn
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset.observation import DEFAULT_FEATURES
 from crazy_safegil.export import ExportError
-from crazy_safegil.export.cross import cost, cross_compile, layers_of
+from crazy_safegil.export.cross import CYCLES, cost, cross_compile, layers_of, memory_step_cost
 from crazy_safegil.export.evaluate import fly_batch, fly_batch_many
 from crazy_safegil.export.fold import fold
 from crazy_safegil.export.host import CPolicy
@@ -216,6 +216,15 @@ def test_cross_compiles_for_the_cortex_m4f_within_budget(exported, run, tmp_path
     r = cross_compile(exported / "policy_c", tmp_path / "arm")   # -ffreestanding: needs no C library
     assert r["flash_bytes"] < 16 * 1024 and r["ram_bytes"] <= 512
     assert r["undefined_symbols"] == []                      # no libm, no soft double, no malloc
+    # The ToF memory's step (the default policy reads it) is part of the command's time: every kept
+    # (row, zone) is scanned, so its cost grows with the rows kept, and it fits the goal beside the
+    # forward pass.
+    from crazy_safegil.dataset import tofmemory
+    m = memory_step_cost(tofmemory.SLOTS, 8)
+    assert m["distance_tests"] == 320 and m["cycles_est"] == round(
+        320 * CYCLES["memory_scan"] + 8 * CYCLES["memory_store"] + CYCLES["memory_fixed"])
+    assert memory_step_cost(80, 8)["cycles_est"] - m["cycles_est"] == round(320 * CYCLES["memory_scan"])
+    assert c["time_ms_est_168mhz"] + m["time_ms_est_168mhz"] < 0.2
 
 
 def test_cli_export_and_sim_eval(run, tmp_path, capsys):

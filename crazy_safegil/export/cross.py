@@ -24,6 +24,14 @@ One on-board guidance step (`guidance_step`) is 5 such forward passes (V of the 
 4 stepped corners) plus the search: per corner two tan (sin and cos polynomials, ~12 FPU
 multiply-adds and a 14-cycle VDIV each, ~45) and the state step and comparison (~30), plus the
 finite checks, clamps and xorshift32 (~150) and the call (~200).
+
+The ToF memory's step inside `policy_features` (`memory_step_cost`) is modelled for its worst
+call: a sampling step with every kept zone a hit. Per kept (row, zone) of the scan: the hit byte
+and its branch, two VLDR of the stored point, two VSUB, VMUL + VMLA, VCMP/VMRS and the branch,
+~14 cycles (the memory lives in RAM: no flash wait states); per zone stored on a sampling step
+~25 (the zone's cos and sin from flash, 4 FPU multiply-adds, the range test, three stores); and
+~300 fixed: the yaw's sin/cos polynomials (~60), the finite checks and slot index, the Newton sqrt
+(4 VDIV) and the two divisions of the unit vector, and the call.
 """
 from __future__ import annotations
 
@@ -43,7 +51,8 @@ ARM_FLAGS = ("-std=c99", "-ffreestanding", "-Wall", "-Wextra", "-Werror", "-Wdou
              "-ffunction-sections", "-fdata-sections", *MCU_FLAGS)
 CPU_HZ = 168e6
 CYCLES = {"mac": 7.5, "tanh": 50.0, "neuron": 12.0, "input": 15.0, "call": 200.0,
-          "tan": 45.0, "corner": 30.0, "search": 150.0}
+          "tan": 45.0, "corner": 30.0, "search": 150.0,
+          "memory_scan": 14.0, "memory_store": 25.0, "memory_fixed": 300.0}
 GUIDANCE_EVALUATIONS = 5          # V(x; dbar) and the 4 corners
 BUDGET_MS = 10.0                  # the app's 100 Hz period
 TANH_FLOPS = 21           # 6 FMA-like steps (12) + 1 mul in p, 3 in q (6), 1 div, x*x
@@ -118,6 +127,14 @@ def guidance_step_cost(layers) -> dict:
     cycles = GUIDANCE_EVALUATIONS * one["cycles_est"] + search
     return {"evaluations": GUIDANCE_EVALUATIONS, "macs": GUIDANCE_EVALUATIONS * one["macs"],
             "forward_cycles_est": one["cycles_est"], "search_cycles_est": int(search), "cycles_est": int(round(cycles)),
+            "time_ms_est_168mhz": cycles / CPU_HZ * 1e3}
+
+
+def memory_step_cost(slots: int, zones: int) -> dict:
+    """Cycle-model time of the ToF memory's step at its worst (a sampling step, every kept zone a
+    hit): slots x zones distance tests, zones stores, the fixed part."""
+    cycles = CYCLES["memory_scan"] * slots * zones + CYCLES["memory_store"] * zones + CYCLES["memory_fixed"]
+    return {"distance_tests": slots * zones, "cycles_est": int(round(cycles)),
             "time_ms_est_168mhz": cycles / CPU_HZ * 1e3}
 
 
