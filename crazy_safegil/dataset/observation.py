@@ -81,7 +81,7 @@ class FeatureError(UserError):
 
 
 def parse_features(spec: str | list | tuple | None) -> tuple[str, ...]:
-    """'y,vx,vy,tof' -> ('y', 'vx', 'vy', 'd0', ..., 'd7'). Groups: tof, state, pos, vel, att."""
+    """'y,vx,vy,tof' -> ('y', 'vx', 'vy', 'd0', ..., 'd7'). Groups: tof, seen, state, pos, vel, att."""
     if spec is None:
         return DEFAULT_FEATURES
     items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else [str(s) for s in spec]
