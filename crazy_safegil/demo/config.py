@@ -23,7 +23,7 @@ class DemoConfig:
     val_frac: float = 0.0
     hidden: tuple[int, ...] = (32, 32, 32)
     weight_decay: float = 1e-3                 # the trainer's default (train.policy.TrainConfig: why)
-    features: tuple[str, ...] | None = None    # policy inputs (None: the trainer's default y, vx, vy, ToF)
+    features: tuple[str, ...] | None = None    # policy inputs (None: the trainer's default, ToF memory included)
     # BC + filter: collect.filter.AttitudeLagFilter on the scene's V(x; 0): the policy's command
     # unless, with the attitude lag modelled, the backup (V's safe control at this lean) could not
     # keep this clearance and V afterwards.

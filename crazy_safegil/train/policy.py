@@ -7,7 +7,7 @@ Model
 -----
 ``PolicyMLP``: clamp inputs to [in_lo, in_hi] (the training range, widened), then issue 3's
 ``BCPolicy`` (crazy_safegil.train.bc): normalise (mean/std of the training split), a tanh MLP
-(default 3 x 32: 11*32 + 2*32*32 + 32*2 = 2464 multiply-adds), de-normalise to degrees.
+(default 3 x 32 on the 14 default inputs: 14*32 + 2*32*32 + 32*2 = 2560 multiply-adds), de-normalise to degrees.
 Training is bc.train_bc (split by episode, seeded, best validation checkpoint). The statistics
 are buffers of the state dict, so ``model.pt`` alone reproduces the policy; the exporter folds
 them into the first and last layers.
@@ -179,7 +179,7 @@ class TrainConfig:
             self.steps = validate.integer(self.steps, "--steps", 1, 100_000_000)
         self.batch_size = validate.integer(self.batch_size, "--batch-size", 1, 1_000_000)
         self.lr = validate.number(self.lr, "--lr", 0.0, 1.0, lo_open=True)
-        self.weight_decay = validate.number(self.weight_decay, "weight_decay", 0.0, 1.0)
+        self.weight_decay = validate.number(self.weight_decay, "--weight-decay", 0.0, 1.0)
         self.val_frac = validate.number(self.val_frac, "--val-frac", 0.0, 1.0, hi_open=True)
         self.seed = validate.integer(self.seed, "--seed", 0, 2**32 - 1)
         self.input_margin = validate.number(self.input_margin, "input_margin", 0.0, 10.0)
