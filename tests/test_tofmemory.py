@@ -113,6 +113,28 @@ def test_the_generated_c_computes_the_same_inputs(tmp_path):
     np.testing.assert_allclose(first, c.forward(blind), atol=1e-5)
 
 
+def test_a_policy_that_does_not_read_the_memory_leaves_it_out_of_its_c(tmp_path, arm_gcc):
+    from crazy_safegil.export.cross import cross_compile
+
+    tof_only = ("y", "vx", "vy") + tuple(f"d{k}" for k in range(8))
+    torch.manual_seed(1)
+    for name, feats in (("mem", DEFAULT_FEATURES), ("tof", tof_only)):
+        export_model(PolicyMLP(len(feats), (16, 16)).eval(), feats, None, tmp_path / name)
+    assert "#define POLICY_USES_MEMORY 1" in (tmp_path / "mem" / "policy.h").read_text()
+    assert "#define POLICY_USES_MEMORY 0" in (tmp_path / "tof" / "policy.h").read_text()
+    c = CPolicy(tmp_path / "tof")                       # builds with -Wall -Wextra -Werror: nothing unused
+    state, tof = _random_flights(np.random.default_rng(7), 30, 4)
+    idx = source_index(tof_only)
+    for k in range(30):
+        _, _, valid, out = c.command(state[k], tof[k], 15.0)
+        feats = raw_from_log(state[k], tof[k])[:, idx]
+        assert valid.all()
+        np.testing.assert_allclose(out, c.forward(feats), atol=1e-5)
+    # The memory step's code (scan, sin/cos, sqrt, zone tables) is gone from the Cortex-M4 image.
+    sizes = {n: cross_compile(tmp_path / n, tmp_path / f"arm-{n}")["flash_bytes"] for n in ("mem", "tof")}
+    assert sizes["mem"] - sizes["tof"] > 500
+
+
 def test_the_memory_shows_the_cylinder_beside_the_drone_that_the_row_no_longer_sees():
     scene = load_scene("w22c")                          # cylinders at (1.8, +-0.47), r 0.165 m
     cyl = np.array([[c.x_m, c.y_m] for c in scene.cylinders])
