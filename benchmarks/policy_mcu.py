@@ -22,7 +22,7 @@ import torch
 
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset import tofmemory
-from crazy_safegil.dataset.observation import DEFAULT_FEATURES, MEMORY_NAMES, TOF_ZONES
+from crazy_safegil.dataset.observation import DEFAULT_FEATURES, TOF_ZONES
 from crazy_safegil.export.cross import (
     BUDGET_MS,
     GOAL_FLASH_BYTES,
@@ -151,8 +151,7 @@ def main(argv=None) -> int:
           f"({d['torch_us_single'] / d['host_c_us_single_call']:.1f}x) vs onnxruntime "
           f"{d['onnxruntime_us_single']:.1f} us")
     mem = memory_step_cost(tofmemory.SLOTS, TOF_ZONES)
-    uses_memory = any(f in MEMORY_NAMES for f in DEFAULT_FEATURES)
-    policy_ms = d["time_ms_est_168mhz"] + (mem["time_ms_est_168mhz"] if uses_memory else 0.0)
+    policy_ms = d["time_ms_est_168mhz"] + (mem["time_ms_est_168mhz"] if tofmemory.read_by(DEFAULT_FEATURES) else 0.0)
     print(f"ToF memory step in policy_features (worst call: a sampling step, all {mem['distance_tests']} kept "
           f"zones hits): {mem['cycles_est']} cycles estimated = {mem['time_ms_est_168mhz']:.3f} ms; the default "
           f"policy's command = forward + memory = {policy_ms:.3f} ms")

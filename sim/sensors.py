@@ -141,11 +141,6 @@ def zrange_mm(state, noise: SensorNoise | None = None, rng: np.random.Generator 
     return np.rint(r).astype(np.uint16)
 
 
-# Centre angle of each zone relative to the heading (rad, counter-clockwise, zone 0 leftmost): the
-# row's geometry is the policy's input contract too, so it is defined once, in course.frames.
-tof_zone_offsets_rad = tof_zone_angles_rad
-
-
 # The VL53L5CX in 8x8 mode and the row the onboard code makes of it. The firmware app's C
 # (firmware_policy/src/tofrow.c, tofrow_reduce) implements tof_row_from_frame zone for zone;
 # tests/test_tofrow.py feeds the same frames to both.
@@ -162,7 +157,7 @@ def tof_frame_mm(state, scene: Scene, noise: SensorNoise | None = None, rng: np.
     [N, 64], target_status uint8 [N, 64]), zone 8 r + c.
 
     Layout (ULD order, sensor upright and facing forward): r = 0 is the top row; column c looks
-    at horizontal zone 7 - c of `tof_zone_offsets_rad` (the ULD's columns run right to left as
+    at horizontal zone 7 - c of `course.frames.tof_zone_angles_rad` (the ULD's columns run right to left as
     seen from behind the sensor, so c = 7 is the leftmost, +y side). Each zone spans fov_deg / 8
     in azimuth and elevation and reports the nearest hit over its whole angular extent (radial
     distance): the walls and the vertical cylinders at the horizontal nearest distance (exact, see
@@ -173,7 +168,7 @@ def tof_frame_mm(state, scene: Scene, noise: SensorNoise | None = None, rng: np.
     """
     s = state
     n = s.shape[0]
-    off = tof_zone_offsets_rad(TOF_GRID, fov_deg)
+    off = tof_zone_angles_rad(TOF_GRID, fov_deg)
     w = math.radians(fov_deg) / TOF_GRID
     hw = w / 2.0
     t_h = np.empty((n, TOF_GRID))

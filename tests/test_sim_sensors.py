@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from crazy_safegil.course.frames import tof_zone_angles_rad
 from crazy_safegil.course.geometry import clearance_m
 from crazy_safegil.course.scene import Scene, load_scene
 from crazy_safegil.sim import dynamics as dyn
@@ -14,7 +15,6 @@ from crazy_safegil.sim.sensors import (
     FlowDeckEstimator,
     SensorNoise,
     tof_row_mm,
-    tof_zone_offsets_rad,
     zrange_mm,
 )
 
@@ -36,7 +36,7 @@ def _ray_circle(gamma, d, r):
 
 
 def test_zone_layout():
-    off = tof_zone_offsets_rad()
+    off = tof_zone_angles_rad()
     assert off[0] == pytest.approx(math.radians(22.5) - W / 2)  # zone 0 leftmost (+y, counter-clockwise)
     assert off[7] == pytest.approx(-math.radians(22.5) + W / 2)
     assert np.all(np.diff(off) < 0)
@@ -77,7 +77,7 @@ def test_tof_walls_and_nothing_in_range():
     row = tof_row_mm(s, sc)
     # wall 2 m ahead: zones 3, 4 touch the normal; zone k's nearest ray is its inner edge
     for k in range(8):
-        g = abs(tof_zone_offsets_rad()[k]) - W / 2
+        g = abs(tof_zone_angles_rad()[k]) - W / 2
         assert row[0, k] == round(2000 / math.cos(g))
     assert row[0, 3] == 2000 and row[0, 0] == round(2000 / math.cos(3 * W))
     # at the origin the front wall is 5 m away (beyond range); the outer edges of zones 0 and 7
@@ -152,7 +152,7 @@ def _brute_row_mm(s, sc, m=401):
     out = np.zeros((s.shape[0], 8))
     (lx, ly), (hx, hy) = sc.arena_lo_m, sc.arena_hi_m
     for i, (px, py, yaw) in enumerate(s[:, [X, 1, 8]]):
-        for k, o in enumerate(tof_zone_offsets_rad()):
+        for k, o in enumerate(tof_zone_angles_rad()):
             th = yaw + o + np.linspace(-W / 2, W / 2, m)
             ux, uy = np.cos(th), np.sin(th)
             with np.errstate(divide="ignore"):

@@ -40,8 +40,14 @@ FEATURES = ("seen_m", "seen_ux", "seen_uy")
 NOTHING = (TOF_MAX_M, 0.0, 0.0)
 
 _F = np.float32
+
 _ZONE_COS = np.cos(frames.tof_zone_angles_rad()).astype(_F)
 _ZONE_SIN = np.sin(frames.tof_zone_angles_rad()).astype(_F)
+
+
+def read_by(features) -> bool:
+    """Whether a policy with these inputs reads the memory (else its step can be left out)."""
+    return any(f in FEATURES for f in features)
 
 
 def hits(x_m, y_m, yaw_deg, tof_m) -> tuple[np.ndarray, np.ndarray]:

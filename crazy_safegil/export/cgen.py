@@ -108,7 +108,7 @@ def _header(p: FoldedPolicy, meta: dict) -> str:
 #define POLICY_MEMORY_EVERY {tofmemory.SAMPLE_EVERY}
 /* 1 when an input reads the memory (seen_m, seen_ux, seen_uy). 0: policy_features() leaves the
  * memory alone and gives those sources as "nothing seen", sparing its distance tests each call. */
-#define POLICY_USES_MEMORY {int(any(f in tofmemory.FEATURES for f in p.features))}
+#define POLICY_USES_MEMORY {int(tofmemory.read_by(p.features))}
 
 /* The ToF memory of one drone (about {tofmemory.SLOTS * TOF_ZONES * 9 // 1024 + 1} KiB). */
 typedef struct {{

@@ -117,6 +117,10 @@ class CPolicy:
         self.lib.policy_memory_reset_batch(n, self.memory)
         self._n = n
 
+    def forget(self) -> None:
+        """The flights ended: the next `command` starts empty memories (for as many drones as it gets)."""
+        self.memory = None
+
     def forward(self, x) -> np.ndarray:
         """policy_forward on each row of x [N, n_in] (float32) -> [N, n_out]."""
         x = np.ascontiguousarray(np.asarray(x, np.float32).reshape(-1, self.n_in))

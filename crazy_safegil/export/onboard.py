@@ -43,7 +43,7 @@ class OnboardPolicyApp(OnboardApp):
 
     def step(self, inputs: AppInputs) -> AppCommand | None:
         if not self.enabled:
-            self.policy.memory = None       # as the firmware app: the ToF memory restarts when enabled
+            self.policy.forget()            # as the firmware app: the ToF memory restarts when enabled
             return None
         roll, wire_pitch, valid, _ = self.policy.command(inputs.state, inputs.tof_mm, self.max_angle_deg)
         self.steps += 1
