@@ -72,7 +72,7 @@ class TorchPolicyApp(OnboardApp):
         n = np.asarray(inputs.state).reshape(-1, STATE_DIM).shape[0]
         if self.memory is None or self.memory.n != n:
             self.memory = ToFMemory(n)
-        x = raw_from_log(inputs.state, inputs.tof_mm, self.memory)[:, self.idx]
+        x = self.sources(inputs)[:, self.idx]
         threads = torch.get_num_threads()
         torch.set_num_threads(1)       # tiny batches: extra threads only spin (40x slower on a busy machine)
         try:
@@ -84,3 +84,8 @@ class TorchPolicyApp(OnboardApp):
         cap = min(max(self.max_angle_deg, 0.0), MAX_TILT_DEG)
         out = np.where(valid[:, None], np.clip(np.nan_to_num(out), -cap, cap), 0.0)
         return AppCommand(out[:, 0], frames.wire_pitch(out[:, 1]), self.z_m, valid)
+
+    def sources(self, inputs: AppInputs) -> np.ndarray:
+        """The 20 sources (observation.SOURCES) of this step, the memory advanced; a diagnostic
+        subclass may replace some (benchmarks/demo_inputs.py)."""
+        return raw_from_log(inputs.state, inputs.tof_mm, self.memory)
