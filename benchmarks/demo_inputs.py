@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from crazy_safegil.course.scene import Scene, load_scene
-from crazy_safegil.demo import stages
-from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig
 from crazy_safegil.dataset.observation import SOURCES
 from crazy_safegil.dataset.tofmemory import FEATURES as MEMORY_NAMES
+from crazy_safegil.demo import stages
+from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig
 from crazy_safegil.export.evaluate import fly_batch_many
 from crazy_safegil.export.onboard import TorchPolicyApp
 from crazy_safegil.study.stats import mean_ci
@@ -119,7 +119,8 @@ def table(res: dict) -> str:
     def pct(v):
         m, lo, hi = mean_ci(v)
         return f"{100 * m:.0f} [{100 * max(lo, 0.0):.0f}, {100 * min(hi, 1.0):.0f}]"   # a rate's bounds
-    head = "| method | input | " + " | ".join(f"{c} collision | {c} goal" for c in EVAL_SCENES) + " | unseen collision |"
+    cols = " | ".join(f"{c} collision | {c} goal" for c in EVAL_SCENES)
+    head = f"| method | input | {cols} | unseen collision |"
     rows = [head, "|" + "---|" * (3 + 2 * len(EVAL_SCENES))]
     for method, by_input in res.items():
         for inp, cell in by_input.items():
