@@ -20,7 +20,7 @@ recoveries and its inputs could not tell it when to use them; if they stay, the 
                                                [--seeds 10] [--json OUT]
 
 A cache from `make demo` (out/demo/cache) skips the guidance and collection stages; a cold one
-builds them first (about 2 min). About 8 min on 2 cores at the defaults.
+builds them first (about 2 min). With make demo's cache, 3-4 min on 2 cores at the defaults.
 """
 from __future__ import annotations
 

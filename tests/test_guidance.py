@@ -198,6 +198,7 @@ def test_network_value_is_the_grid_value_without_offset(coarse_guidance):
     own stated error, no bias, and the right sign inside a cylinder and in open space at hover."""
     import torch
 
+    from crazy_safegil.export.guidance_c import load_value_net
     from crazy_safegil.reach import io as reach_io
 
     meta = json.loads((coarse_guidance / "guidance.json").read_text())
@@ -218,3 +219,9 @@ def test_network_value_is_the_grid_value_without_offset(coarse_guidance):
     scene = load_scene("w22")
     probe = np.array([[scene.start_center_m[0], scene.start_center_m[1], 0.0, 0.0, 0.0]], np.float32)
     assert rt.evaluate(probe)[0][0] > 0.1           # hovering at the start is safe
+    # The grid check above only sees an offset beyond the coarse build's own error (about 7 cm here);
+    # what the runtime answers must also be the distilled network itself, to float precision.
+    net, _ = load_value_net(coarse_guidance)
+    with torch.no_grad():
+        v_torch = net(torch.as_tensor(np.concatenate([x, b[:, None]], 1))).numpy()
+    np.testing.assert_allclose(v_net, v_torch, atol=1e-4)
