@@ -118,13 +118,16 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
 
 
 def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
+    from crazy_safegil.dataset import tofmemory
     from crazy_safegil.train.policy import TrainConfig, train_run
 
     tcfg = TrainConfig(hidden=cfg.hidden, epochs=cfg.epochs, seed=seed, val_frac=cfg.val_frac,
                        weight_decay=cfg.weight_decay)
     if cfg.features:
         tcfg = replace(tcfg, features=tuple(cfg.features))
-    key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg))
+    # the ToF memory is replayed from the datasets at training: its definition is part of the model
+    key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg),
+               tofmemory.SAMPLE_EVERY, tofmemory.SLOTS)
     out = cache / "train" / f"{method}-k{demos}-s{seed}-{key}"
     if _cached_json(out / "config.json") is None:
         shutil.rmtree(out, ignore_errors=True)       # a damaged cache entry is the demo's own: retrained
