@@ -1,6 +1,6 @@
 """What holds the demo's policies back on the unseen courses: their inputs or their data.
 
-The demo's policies see y, vx, vy, the 8-zone ToF row and its 2 s memory (dataset.tofmemory). The
+The demo's policies see y, vx, vy, the 8-zone ToF row and its 4 s memory (dataset.tofmemory). The
 row looks 45 deg ahead, so a cylinder the drone passes is known only through the memory of where
 the row saw it. This benchmark trains each method on the demo's own demonstrations (the demo's
 stages and cache: the same pilot, guidance, collections, training settings and evaluation starts)

@@ -1,4 +1,4 @@
-"""The ToF memory input (crazy_safegil.dataset.tofmemory): its geometry, its 2 s window, the offline
+"""The ToF memory input (crazy_safegil.dataset.tofmemory): its geometry, its 4 s window, the offline
 replay against the online one, the generated C against numpy, and what it shows the policy that the
 ToF row alone does not (a cylinder beside the drone)."""
 from __future__ import annotations
@@ -36,7 +36,7 @@ def test_one_hit_gives_its_distance_and_direction_in_the_world_frame():
     assert step(M.ToFMemory(), 0.0, 0.0, 0.0, NONE).tolist() == list(M.NOTHING)
 
 
-def test_a_hit_stays_where_it_was_seen_for_2_s_and_only_sampled_rows_are_kept():
+def test_a_hit_stays_where_it_was_seen_for_the_memory_s_and_only_sampled_rows_are_kept():
     mem = M.ToFMemory()
     step(mem, 0.0, 0.0, 0.0, [4.0] * 3 + [1.0, 1.0] + [4.0] * 3)      # two centre zones see ~1 m ahead
     span = M.SLOTS * M.SAMPLE_EVERY
@@ -46,7 +46,7 @@ def test_a_hit_stays_where_it_was_seen_for_2_s_and_only_sampled_rows_are_kept():
     y = 0.5 * (span - 1) / span
     assert got[0] == pytest.approx(np.hypot(hit[0], hit[1] - y), abs=1e-5)   # the nearer of the two hits
     assert got[2] < 0                                                    # the hit is now behind-left... to -y
-    assert step(mem, 0.0, 0.5, 0.0, NONE).tolist() == list(M.NOTHING)   # step 200 overwrites slot 0
+    assert step(mem, 0.0, 0.5, 0.0, NONE).tolist() == list(M.NOTHING)   # step SLOTS x SAMPLE_EVERY overwrites slot 0
     mem = M.ToFMemory()
     step(mem, 0.0, 0.0, 0.0, NONE)
     assert step(mem, 0.0, 0.0, 0.0, [1.0] * 8).tolist() == list(M.NOTHING)   # step 1 is not sampled

@@ -10,7 +10,7 @@ A policy sees a subset of 20 raw *sources*: the flow-deck state estimate x, y, z
 vx, vy, vz (m/s), roll, pitch, yaw (deg; pitch in the cflib user sense, positive =
 forward), the 8-zone ToF row d0..d7 (m, d0 leftmost, clipped to [0, 4], 4 = nothing) and
 the ToF memory seen_m, seen_ux, seen_uy: the nearest obstacle the row has seen in the last
-2 s, its distance (m) and the world-frame unit vector to it (crazy_safegil.dataset.tofmemory).
+4 s, its distance (m) and the world-frame unit vector to it (crazy_safegil.dataset.tofmemory).
 Layout and sign conventions: crazy_safegil.course.frames. They reach a policy two ways:
 - from a dataset: `observation.state` (user-sense pitch) and `observation.tof` (m), the memory
   replayed over each episode from its first frame: raw_from_dataset;

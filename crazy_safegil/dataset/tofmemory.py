@@ -1,4 +1,4 @@
-"""The ToF memory: the nearest obstacle the ToF row has seen in the last 2 s, as a policy input.
+"""The ToF memory: the nearest obstacle the ToF row has seen in the last 4 s, as a policy input.
 
 Why: the VL53L5CX row looks 45 deg wide, straight ahead. A drone passing between two cylinders
 has them beside it, outside that view, for the last 0.3-0.5 m before the closest approach. On
@@ -12,11 +12,12 @@ geometry it is passing.
 Definition, identical here, offline over an episode's frames (`episode_features`), online for N
 drones (`ToFMemory`) and in the generated C (`crazy_safegil.export.cgen`, policy_memory_t):
 
-- every SAMPLE_EVERY-th step since the start of the episode (steps 0, 5, 10, ... of 100 Hz, so
-  at 20 Hz, above the ToF's 15 Hz), the hits of that step's row are stored: zone k's reading
+- every SAMPLE_EVERY-th step since the start of the episode (steps 0, 10, 20, ... of 100 Hz, so
+  at 10 Hz; the row is new at 15 Hz, so some rows are skipped, but the cylinders stand still and
+  at 0.7 m/s the stored rows are 7 cm apart), the hits of that step's row are stored: zone k's reading
   d_k (m) with 0 < d_k < TOF_MAX_M is the world point (x, y) + d_k (cos a_k, sin a_k), with
   a_k = yaw + the zone's centre angle (`course.frames.tof_zone_angles_rad`, d0 leftmost);
-- the last SLOTS stored rows are kept (SLOTS x SAMPLE_EVERY = 200 steps = 2 s);
+- the last SLOTS stored rows are kept (SLOTS x SAMPLE_EVERY = 400 steps = 4 s);
 - the inputs, after storing: `seen_m`, the distance (m) from (x, y) to the nearest kept hit, and
   `seen_ux`, `seen_uy`, the world-frame unit vector towards it; (TOF_MAX_M, 0, 0) when nothing
   is kept or the nearest is TOF_MAX_M or farther;
@@ -33,8 +34,15 @@ import numpy as np
 from crazy_safegil.course import frames
 from crazy_safegil.course.frames import TOF_MAX_M, TOF_ZONES
 
-SAMPLE_EVERY = 5          # steps of 10 ms between stored rows
-SLOTS = 40                # stored rows kept: 2 s of memory
+# Why 4 s, kept as 40 rows at 10 Hz: with 2 s (40 rows at 20 Hz) the nearest kept hit pointed more
+# than 45 deg away from the nearest cylinder on about half the frames at 0.4-0.8 m clearance, and
+# the direction was what the policies lacked (a privileged direction alone gave most of the gain).
+# On development pilots and starts only (pilots 900, 1300, 2100, starts 30000, 6 seeds), w22c
+# collisions with 2 s / 4 s at 20 Hz / 4 s at 10 Hz: SAFE-GIL 37 / 10 / 5, 12 / 2 / 3 and
+# 8 / 1 / 2 %; BC 23 / 82 / 77 % with 2 s and 7 / 20 / 27 % with 4 s at 10 Hz. The on-board scan
+# costs per kept point, so 40 rows at 10 Hz keep the 2 s memory's RAM and cycles (6 s: w23 worse).
+SAMPLE_EVERY = 10         # steps of 10 ms between stored rows
+SLOTS = 40                # stored rows kept: 4 s of memory
 MEMORY_S = SLOTS * SAMPLE_EVERY * 0.01
 FEATURES = ("seen_m", "seen_ux", "seen_uy")
 NOTHING = (TOF_MAX_M, 0.0, 0.0)

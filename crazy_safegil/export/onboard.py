@@ -35,6 +35,7 @@ class OnboardPolicyApp(OnboardApp):
     def __init__(self, policy: CPolicy | str | Path, z_m: float, max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG,
                  enabled: bool = True):
         self.policy = policy if isinstance(policy, CPolicy) else CPolicy(policy)
+        self.policy.forget()        # a new app starts new flights: empty ToF memories, as TorchPolicyApp's
         self.z_m = float(z_m)
         self.max_angle_deg = float(max_angle_deg)
         self.enabled = enabled
