@@ -154,6 +154,30 @@ def test_load_run_rejects_corrupt_runs(demos, tmp_path):
         P.load_run(tmp_path / "missing")
 
 
+def test_a_run_trained_with_another_tof_memory_is_refused(demos, tmp_path):
+    """A memory-reading policy flown with another memory definition would see inputs it never
+    learned: load_run (export, sim eval) refuses it, and a run from before the definition was
+    recorded counts as the 2 s memory. A policy without memory inputs loads either way."""
+    from crazy_safegil.dataset import tofmemory
+
+    run = tmp_path / "run"
+    P.train_run([demos], run, P.TrainConfig(epochs=1, hidden=(8,)), progress=None)
+    c = json.loads((run / "config.json").read_text())
+    assert c["tof_memory"] == tofmemory.definition()
+    P.load_run(run)
+    two_s = {**c, "tof_memory": {"sample_every": 5, "slots": 40}}
+    for old in (two_s, {k: v for k, v in c.items() if k != "tof_memory"}):
+        (run / "config.json").write_text(json.dumps(old))
+        with pytest.raises(P.TrainError, match="another ToF memory.*retrain"):
+            P.load_run(run)
+    plain = tmp_path / "plain"
+    P.train_run([demos], plain, P.TrainConfig(epochs=1, hidden=(8,), features=O.parse_features("y,vx,vy,tof")),
+                progress=None)
+    c = json.loads((plain / "config.json").read_text())
+    (plain / "config.json").write_text(json.dumps({k: v for k, v in c.items() if k != "tof_memory"}))
+    P.load_run(plain)
+
+
 def test_train_cli_one_line_errors_and_success(demos, tmp_path, capsys):
     from crazy_safegil.cli import main
 

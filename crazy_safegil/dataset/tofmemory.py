@@ -53,6 +53,22 @@ _ZONE_COS = np.cos(frames.tof_zone_angles_rad()).astype(_F)
 _ZONE_SIN = np.sin(frames.tof_zone_angles_rad()).astype(_F)
 
 
+LEGACY_DEFINITION = {"sample_every": 5, "slots": 40}   # the 2 s memory, before runs recorded it
+
+
+def definition() -> dict:
+    """What a trained run records of the memory it learned (train.policy checks it on load)."""
+    return {"sample_every": SAMPLE_EVERY, "slots": SLOTS}
+
+
+def describe(d) -> str:
+    try:
+        return f"{int(d['slots'])} rows every {int(d['sample_every']) * 10} ms, " \
+               f"{int(d['slots']) * int(d['sample_every']) * 0.01:g} s"
+    except (KeyError, TypeError, ValueError):
+        return f"an unreadable definition {d!r}"
+
+
 def read_by(features) -> bool:
     """Whether a policy with these inputs reads the memory (else its step can be left out)."""
     return any(f in FEATURES for f in features)

@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from crazy_safegil import validate
+from crazy_safegil.dataset import tofmemory
 from crazy_safegil.dataset.observation import (
     DEFAULT_FEATURES,
     OUTPUTS,
@@ -343,6 +344,7 @@ def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress
         "model": {"class": "PolicyMLP", "n_in": len(cfg.features), "hidden": list(cfg.hidden), "n_out": 2,
                   "activation": cfg.activation},
         "features": list(cfg.features),
+        "tof_memory": tofmemory.definition(),
         "feature_doc": {f: {"unit": SOURCE_DOC[f][0], "doc": SOURCE_DOC[f][1]} for f in cfg.features},
         "outputs": {"names": list(OUTPUTS), "unit": "deg", "doc": OUTPUTS_DOC},
         "train": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
@@ -381,6 +383,14 @@ def load_run(run_dir) -> tuple[PolicyMLP, dict]:
         raise TrainError(f"{cpath} is not a valid run config ({exc}); retrain with `safegil train`") from None
     if len(features) != model.n_in:
         raise TrainError(f"{cpath}: {len(features)} features but the model takes {model.n_in} inputs")
+    # A policy that reads the ToF memory learned it as it was defined then; fed another one (on
+    # board, in the simulator) it would fly on inputs it never saw. Runs from before the definition
+    # was recorded used the 2 s memory.
+    trained_with = config.get("tof_memory", tofmemory.LEGACY_DEFINITION)
+    if tofmemory.read_by(features) and trained_with != tofmemory.definition():
+        raise TrainError(f"{run} was trained with another ToF memory ({tofmemory.describe(trained_with)}; "
+                         f"this version keeps {tofmemory.describe(tofmemory.definition())}): retrain it "
+                         f"with `safegil train`")
     try:
         state = torch.load(mpath, map_location="cpu", weights_only=True)
         model.load_state_dict(state)
