@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crazy_safegil.course.geometry import cylinder_arrays
 from crazy_safegil.course.scene import Scene, load_scene
 from crazy_safegil.dataset.observation import SOURCES
 from crazy_safegil.dataset.tofmemory import FEATURES as MEMORY_NAMES
@@ -41,7 +42,7 @@ from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoCon
 from crazy_safegil.export.evaluate import fly_batch_many
 from crazy_safegil.export.onboard import TorchPolicyApp
 from crazy_safegil.study.stats import mean_ci
-from crazy_safegil.train.policy import TrainConfig, fit, load_demonstrations
+from crazy_safegil.train.policy import fit, load_demonstrations
 
 MEMORY_COLUMNS = [SOURCES.index(f) for f in MEMORY_NAMES]
 _X, _Y = SOURCES.index("x"), SOURCES.index("y")
@@ -51,14 +52,14 @@ INPUTS = ("memory", "privileged")
 def privileged_memory(x_m: np.ndarray, y_m: np.ndarray, scene: Scene) -> np.ndarray:
     """[N, 3] in the memory's layout (seen_m, seen_ux, seen_uy): clearance to the nearest cylinder's
     surface (m, at most the memory's 4 m) and the unit vector towards its centre."""
-    c = np.array([[q.x_m, q.y_m, q.radius_m] for q in scene.cylinders], np.float64)
+    c, r = cylinder_arrays(scene)
     dx = c[None, :, 0] - np.asarray(x_m, np.float64)[:, None]
     dy = c[None, :, 1] - np.asarray(y_m, np.float64)[:, None]
     dist = np.hypot(dx, dy)
     j = dist.argmin(1)
     k = np.arange(len(j))
     d = np.maximum(dist[k, j], 1e-6)
-    return np.stack([np.minimum(d - c[j, 2], 4.0), dx[k, j] / d, dy[k, j] / d], 1).astype(np.float32)
+    return np.stack([np.minimum(d - r[j], 4.0), dx[k, j] / d, dy[k, j] / d], 1).astype(np.float32)
 
 
 class PrivilegedPolicyApp(TorchPolicyApp):
@@ -97,11 +98,9 @@ def run(cfg: DemoConfig, cache: Path, methods=("bc", "safegil")) -> dict:
     for method in methods:
         for inp in INPUTS:
             demos = demonstrations(method, cfg, cache, progress, inp == "privileged")
-            tcfg = TrainConfig(hidden=cfg.hidden, epochs=cfg.epochs, val_frac=cfg.val_frac,
-                               weight_decay=cfg.weight_decay)
-            if cfg.features:
-                tcfg = replace(tcfg, features=tuple(cfg.features))
-            models = [fit(demos, replace(tcfg, seed=s), progress=None)[0].eval() for s in range(cfg.seeds)]
+            tcfgs = [stages.train_config(cfg, s) for s in range(cfg.seeds)]
+            tcfg = tcfgs[0]
+            models = [fit(demos, t, progress=None)[0].eval() for t in tcfgs]
             cell = out.setdefault(method, {}).setdefault(inp, {})
             for course in EVAL_SCENES:
                 scene = load_scene(course)

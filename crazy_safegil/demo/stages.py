@@ -117,14 +117,20 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
     return out
 
 
-def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
-    from crazy_safegil.dataset import tofmemory
-    from crazy_safegil.train.policy import TrainConfig, train_run
+def train_config(cfg: DemoConfig, seed: int):
+    """The TrainConfig the demo trains each policy with (also benchmarks/demo_inputs.py's)."""
+    from crazy_safegil.train.policy import TrainConfig
 
     tcfg = TrainConfig(hidden=cfg.hidden, epochs=cfg.epochs, seed=seed, val_frac=cfg.val_frac,
                        weight_decay=cfg.weight_decay)
-    if cfg.features:
-        tcfg = replace(tcfg, features=tuple(cfg.features))
+    return replace(tcfg, features=tuple(cfg.features)) if cfg.features else tcfg
+
+
+def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
+    from crazy_safegil.dataset import tofmemory
+    from crazy_safegil.train.policy import train_run
+
+    tcfg = train_config(cfg, seed)
     # the ToF memory is replayed from the datasets at training: its definition is part of the model
     key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg),
                tofmemory.definition(), "run records its memory")
