@@ -152,8 +152,9 @@ def main(argv=None) -> int:
           f"{d['onnxruntime_us_single']:.1f} us")
     mem = memory_step_cost(tofmemory.SLOTS, TOF_ZONES)
     policy_ms = d["time_ms_est_168mhz"] + (mem["time_ms_est_168mhz"] if tofmemory.read_by(DEFAULT_FEATURES) else 0.0)
-    print(f"ToF memory step in policy_features (worst call: a sampling step, all {mem['distance_tests']} kept "
-          f"zones hits): {mem['cycles_est']} cycles estimated = {mem['time_ms_est_168mhz']:.3f} ms; the default "
+    print(f"ToF memory step in policy_features (worst call: a sampling step, all {tofmemory.SLOTS * TOF_ZONES} "
+          f"kept zones hits, scanned twice: {mem['distance_tests']} distance tests): {mem['cycles_est']} "
+          f"cycles estimated = {mem['time_ms_est_168mhz']:.3f} ms; the default "
           f"policy's command = forward + memory = {policy_ms:.3f} ms")
     g = grow
     total = policy_ms + g["time_ms_est_168mhz"]

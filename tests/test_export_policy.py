@@ -217,14 +217,15 @@ def test_cross_compiles_for_the_cortex_m4f_within_budget(exported, run, tmp_path
     assert r["flash_bytes"] < 16 * 1024 and r["ram_bytes"] <= 512
     assert r["undefined_symbols"] == []                      # no libm, no soft double, no malloc
     # The ToF memory's step (the default policy reads it) is part of the command's time: every kept
-    # (row, zone) is scanned, so its cost grows with the rows kept, and it fits the goal beside the
-    # forward pass.
+    # (row, zone) is scanned twice (the nearest hit, then the hits around it), so its cost grows
+    # with the rows kept; forward pass and memory together stay a few percent of the 10 ms period.
     from crazy_safegil.dataset import tofmemory
     m = memory_step_cost(tofmemory.SLOTS, 8)
-    assert m["distance_tests"] == 320 and m["cycles_est"] == round(
-        320 * CYCLES["memory_scan"] + 8 * CYCLES["memory_store"] + CYCLES["memory_fixed"])
-    assert memory_step_cost(80, 8)["cycles_est"] - m["cycles_est"] == round(320 * CYCLES["memory_scan"])
-    assert c["time_ms_est_168mhz"] + m["time_ms_est_168mhz"] < 0.2
+    per_point = CYCLES["memory_scan"] + CYCLES["memory_aim"]
+    assert m["distance_tests"] == 640 and m["cycles_est"] == round(
+        320 * per_point + 8 * CYCLES["memory_store"] + CYCLES["memory_fixed"])
+    assert memory_step_cost(80, 8)["cycles_est"] - m["cycles_est"] == round(320 * per_point)
+    assert c["time_ms_est_168mhz"] + m["time_ms_est_168mhz"] < 0.25
 
 
 def test_cli_export_and_sim_eval(run, tmp_path, capsys):

@@ -157,7 +157,8 @@ def test_load_run_rejects_corrupt_runs(demos, tmp_path):
 def test_a_run_trained_with_another_tof_memory_is_refused(demos, tmp_path):
     """A memory-reading policy flown with another memory definition would see inputs it never
     learned: load_run (export, sim eval) refuses it, and a run from before the definition was
-    recorded counts as the 2 s memory. A policy without memory inputs loads either way."""
+    recorded counts as the 2 s memory, one without cluster_m aimed at the nearest hit. A policy
+    without memory inputs loads either way."""
     from crazy_safegil.dataset import tofmemory
 
     run = tmp_path / "run"
@@ -166,7 +167,8 @@ def test_a_run_trained_with_another_tof_memory_is_refused(demos, tmp_path):
     assert c["tof_memory"] == tofmemory.definition()
     P.load_run(run)
     two_s = {**c, "tof_memory": {"sample_every": 5, "slots": 40}}
-    for old in (two_s, {k: v for k, v in c.items() if k != "tof_memory"}):
+    nearest_only = {**c, "tof_memory": {"sample_every": 10, "slots": 40}}    # 4 s, aimed at the nearest hit
+    for old in (two_s, nearest_only, {k: v for k, v in c.items() if k != "tof_memory"}):
         (run / "config.json").write_text(json.dumps(old))
         with pytest.raises(P.TrainError, match="another ToF memory.*retrain"):
             P.load_run(run)

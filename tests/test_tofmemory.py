@@ -146,7 +146,30 @@ def test_the_memory_shows_the_cylinder_beside_the_drone_that_the_row_no_longer_s
         tof = tof_row_mm(s, scene) / 1000.0
         got = mem.step(s[:, frames.X], s[:, frames.Y], s[:, frames.YAW], tof)[0]
     assert tof[0].min() > 0.7                            # at x = 1.8 the row sees only the next row, ahead
-    near = np.array([1.795, -0.1]) + got[0] * got[1:]
-    gap = np.hypot(*(cyl - near).T) - 0.165
-    assert gap.min() == pytest.approx(0.0, abs=0.03)     # the remembered hit lies on a cylinder's surface
-    assert got[0] < 0.35 and got[2] < -0.8               # ... the lower one, beside the drone (-y)
+    clearance = np.hypot(*(cyl - [1.795, -0.1]).T).min() - 0.165
+    assert clearance - 0.03 < got[0] < clearance + 0.03  # the nearest remembered hit: that close
+    assert got[2] < -0.8                                 # ... on the lower cylinder, beside the drone (-y)
+
+
+def test_the_direction_aims_at_the_hits_around_the_nearest_one_and_no_farther():
+    """seen_ux, seen_uy: the unit vector to the sum of the kept hits within CLUSTER_M of the nearest
+    (one obstacle's seen face); hits of an obstacle beyond it do not turn it."""
+    a = frames.tof_zone_angles_rad()
+    r = 1.0
+    row = [4.0] * 8
+    row[2], row[3] = r, r                                # two zones on one obstacle, 1 m off
+    row[7] = r + 0.05                                    # the rightmost zone: another obstacle
+    got = step(M.ToFMemory(), 0.0, 0.0, 0.0, row)
+    pts = r * np.stack([np.cos(a[[2, 3]]), np.sin(a[[2, 3]])], 1)
+    far = (r + 0.05) * np.array([np.cos(a[7]), np.sin(a[7])])
+    assert np.hypot(*(pts[0] - far)) > M.CLUSTER_M > np.hypot(*(pts[0] - pts[1]))
+    aim = pts.sum(0) / np.hypot(*pts.sum(0))
+    assert got == pytest.approx([r, aim[0], aim[1]], abs=1e-5)
+    # the nearest hit's own direction would differ: zone 2 and 3 are 5.6 deg apart
+    assert math.degrees(math.acos(float(np.clip(aim @ pts[0] / r, -1, 1)))) > 2.0
+    # once the obstacle is behind the drone, the sum of its face turns backward
+    mem = M.ToFMemory()
+    step(mem, 0.0, 0.0, 0.0, row)
+    for _ in range(M.SAMPLE_EVERY):
+        got = step(mem, 1.0, 0.4, 0.0, [4.0] * 8)         # now beside-past the obstacle, seeing nothing
+    assert got[1] < 0 and got[2] < 0

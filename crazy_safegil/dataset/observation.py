@@ -10,7 +10,8 @@ A policy sees a subset of 20 raw *sources*: the flow-deck state estimate x, y, z
 vx, vy, vz (m/s), roll, pitch, yaw (deg; pitch in the cflib user sense, positive =
 forward), the 8-zone ToF row d0..d7 (m, d0 leftmost, clipped to [0, 4], 4 = nothing) and
 the ToF memory seen_m, seen_ux, seen_uy: the nearest obstacle the row has seen in the last
-4 s, its distance (m) and the world-frame unit vector to it (crazy_safegil.dataset.tofmemory).
+4 s, its distance (m) and the world-frame unit vector towards the hits around it, the obstacle it
+lies on (crazy_safegil.dataset.tofmemory).
 Layout and sign conventions: crazy_safegil.course.frames. They reach a policy two ways:
 - from a dataset: `observation.state` (user-sense pitch) and `observation.tof` (m), the memory
   replayed over each episode from its first frame: raw_from_dataset;
@@ -64,8 +65,9 @@ SOURCE_DOC = {
        for i in range(TOF_ZONES)},
     "seen_m": ("m", f"ToF memory: distance to the nearest hit of the last {tofmemory.MEMORY_S:g} s, "
                     f"{TOF_MAX_M:g} = none (dataset.tofmemory)"),
-    "seen_ux": ("1", "ToF memory: world-frame x of the unit vector to that hit, 0 = none"),
-    "seen_uy": ("1", "ToF memory: world-frame y of the unit vector to that hit, 0 = none"),
+    "seen_ux": ("1", f"ToF memory: world-frame x of the unit vector to the kept hits within "
+                     f"{tofmemory.CLUSTER_M:g} m of that one, 0 = none"),
+    "seen_uy": ("1", "ToF memory: world-frame y of that unit vector, 0 = none"),
 }
 GROUPS = {"tof": TOF_NAMES, "seen": MEMORY_NAMES, "state": STATE_NAMES, "pos": ("x", "y", "z"),
           "vel": ("vx", "vy", "vz"), "att": ("roll", "pitch", "yaw")}

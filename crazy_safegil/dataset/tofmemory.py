@@ -19,8 +19,9 @@ drones (`ToFMemory`) and in the generated C (`crazy_safegil.export.cgen`, policy
   a_k = yaw + the zone's centre angle (`course.frames.tof_zone_angles_rad`, d0 leftmost);
 - the last SLOTS stored rows are kept (SLOTS x SAMPLE_EVERY = 400 steps = 4 s);
 - the inputs, after storing: `seen_m`, the distance (m) from (x, y) to the nearest kept hit, and
-  `seen_ux`, `seen_uy`, the world-frame unit vector towards it; (TOF_MAX_M, 0, 0) when nothing
-  is kept or the nearest is TOF_MAX_M or farther;
+  `seen_ux`, `seen_uy`, the world-frame unit vector towards the obstacle it lies on: towards the
+  sum of the kept hits within CLUSTER_M of the nearest one, taken from (x, y); (TOF_MAX_M, 0, 0)
+  when nothing is kept or the nearest is TOF_MAX_M or farther;
 - a step whose x, y or yaw is not finite stores no hit (on a sampling step its slot is emptied)
   and gives NaN inputs, so the policy falls back to level hover.
 
@@ -43,6 +44,19 @@ from crazy_safegil.course.frames import TOF_MAX_M, TOF_ZONES
 # costs per kept point, so 40 rows at 10 Hz keep the 2 s memory's RAM and cycles (6 s: w23 worse).
 SAMPLE_EVERY = 10         # steps of 10 ms between stored rows
 SLOTS = 40                # stored rows kept: 4 s of memory
+# Why the direction aims at the hits around the nearest one, not at the nearest alone: chosen on
+# development pilots and starts only (pilots 900, 1300, 2100 at starts 30000 and 3100, 3500, 3900,
+# 4300 at 60000; 6 seeds each), w22c collisions per pilot, nearest hit -> this: SAFE-GIL 8/1/2/8/
+# 15/5/1 -> 7/1/1/5/7/2/0 %, BC 7/20/27/12/28/31/22 -> 3/17/23/11/25/35/6 %, the other courses
+# within 3 points where both were flown. Not because it points closer to the cylinder's centre:
+# on the training frames at 0.2-0.8 m clearance both are off by more than 45 deg equally often
+# (0-20 % of frames, pilot 900). What differs is along the track: the hits kept of a cylinder are
+# those of the face the row saw on the approach, so as the drone passes it their sum turns behind
+# it (0.045 m past a cylinder's centre at 0.16 m clearance: (-0.49, -0.87) where the nearest hit
+# gives (-0.19, -0.98)), which tells how far past it the drone is; that this is what the policies
+# use is a reading, not measured. 0.3 m takes in one cylinder (diameter 0.33 m) and never the
+# next: the courses' gaps are 0.6 m or wider.
+CLUSTER_M = 0.3
 MEMORY_S = SLOTS * SAMPLE_EVERY * 0.01
 FEATURES = ("seen_m", "seen_ux", "seen_uy")
 NOTHING = (TOF_MAX_M, 0.0, 0.0)
@@ -57,14 +71,16 @@ LEGACY_DEFINITION = {"sample_every": 5, "slots": 40}   # the 2 s memory, before 
 
 
 def definition() -> dict:
-    """What a trained run records of the memory it learned (train.policy checks it on load)."""
-    return {"sample_every": SAMPLE_EVERY, "slots": SLOTS}
+    """What a trained run records of the memory it learned (train.policy checks it on load).
+    A definition without cluster_m aimed its direction at the nearest hit alone."""
+    return {"sample_every": SAMPLE_EVERY, "slots": SLOTS, "cluster_m": CLUSTER_M}
 
 
 def describe(d) -> str:
     try:
-        return f"{int(d['slots'])} rows every {int(d['sample_every']) * 10} ms, " \
-               f"{int(d['slots']) * int(d['sample_every']) * 0.01:g} s"
+        aim = f"the hits within {float(d['cluster_m']):g} m of the nearest" if "cluster_m" in d else "the nearest hit"
+        return f"{int(d['slots'])} rows every {int(d['sample_every']) * 10} ms " \
+               f"({int(d['slots']) * int(d['sample_every']) * 0.01:g} s), aimed at {aim}"
     except (KeyError, TypeError, ValueError):
         return f"an unreadable definition {d!r}"
 
@@ -93,7 +109,9 @@ def _finite(x, y, yaw) -> np.ndarray:
 
 
 def nearest(x_m, y_m, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """[N, 3] (seen_m, seen_ux, seen_uy) from points [N, P, 2] and their validity [N, P]."""
+    """[N, 3] (seen_m, seen_ux, seen_uy) from points [N, P, 2] and their validity [N, P]: the
+    distance to the nearest valid point, and the unit vector to the sum of the valid points within
+    CLUSTER_M of it (taken from the drone)."""
     x, y = np.asarray(x_m, _F).reshape(-1, 1), np.asarray(y_m, _F).reshape(-1, 1)
     with np.errstate(invalid="ignore"):
         dx, dy = pts[..., 0] - x, pts[..., 1] - y
@@ -101,12 +119,22 @@ def nearest(x_m, y_m, pts: np.ndarray, valid: np.ndarray) -> np.ndarray:
     j = d2.argmin(1)
     k = np.arange(len(d2))
     r = np.sqrt(d2[k, j]).astype(_F)
+    with np.errstate(invalid="ignore"):
+        ex, ey = pts[..., 0] - pts[k, j, 0][:, None], pts[..., 1] - pts[k, j, 1][:, None]
+        same = valid & (ex * ex + ey * ey < _F(CLUSTER_M) * _F(CLUSTER_M))   # as the C: float products
+    sx, sy = np.where(same, dx, _F(0)).sum(1, dtype=_F), np.where(same, dy, _F(0)).sum(1, dtype=_F)
+    s = np.sqrt(sx * sx + sy * sy).astype(_F)
     out = np.empty((len(d2), 3), _F)
     near = r < _F(TOF_MAX_M)
+    # the sum holds the nearest hit, so it vanishes only if the drone sits amid the hits it adds
+    # up: then the nearest hit's own direction
+    aim = near & (s > _F(1e-6))
     out[:] = NOTHING
     out[near, 0] = r[near]
     out[near, 1] = dx[k, j][near] / r[near]
     out[near, 2] = dy[k, j][near] / r[near]
+    out[aim, 1] = sx[aim] / s[aim]
+    out[aim, 2] = sy[aim] / s[aim]
     return out
 
 

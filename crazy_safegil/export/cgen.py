@@ -72,7 +72,8 @@ def _header(p: FoldedPolicy, meta: dict) -> str:
  * (crazy_safegil.dataset.tofmemory): every POLICY_MEMORY_EVERY-th
  * call it stores the row's hits as world points, keeps the last POLICY_MEMORY_SLOTS rows
  * ({tofmemory.MEMORY_S:g} s at 100 Hz), and gives the distance to the nearest kept hit and the unit
- * vector to it (seen_m, seen_ux, seen_uy; {TOF_MAX_M:g}, 0, 0 when none is nearer than {TOF_MAX_M:g} m;
+ * vector to the sum of the kept hits within POLICY_MEMORY_CLUSTER_M of it, the obstacle it lies on
+ * (seen_m, seen_ux, seen_uy; {TOF_MAX_M:g}, 0, 0 when none is nearer than {TOF_MAX_M:g} m;
  * NaN when x, y or yaw is not finite). Call it once per 10 ms step; policy_memory_reset() at the
  * start of each flight.
  * policy_command() runs features + forward + checks and gives the setpoint angles, capped to
@@ -106,6 +107,7 @@ def _header(p: FoldedPolicy, meta: dict) -> str:
 
 #define POLICY_MEMORY_SLOTS {tofmemory.SLOTS}
 #define POLICY_MEMORY_EVERY {tofmemory.SAMPLE_EVERY}
+#define POLICY_MEMORY_CLUSTER_M {c_float(tofmemory.CLUSTER_M)}
 /* 1 when an input reads the memory (seen_m, seen_ux, seen_uy). 0: policy_features() leaves the
  * memory alone and gives those sources as "nothing seen", sparing its distance tests each call. */
 #define POLICY_USES_MEMORY {int(tofmemory.read_by(p.features))}
@@ -208,13 +210,13 @@ void policy_memory_reset(policy_memory_t *mem)
 
 #if POLICY_USES_MEMORY
 /* One step of the ToF memory (dataset.tofmemory): store this row if it is a sampling step, then
- * seen[] = distance to the nearest kept hit (m) and the unit vector to it. */
+ * seen[] = distance to the nearest kept hit (m) and the unit vector to the obstacle it lies on. */
 static void policy_memory_step(policy_memory_t *mem, const float *src, float *seen)
 {
     const float x = src[POLICY_SRC_X], y = src[POLICY_SRC_Y], yaw = src[POLICY_SRC_YAW];
     const int ok = policy_finite(x) && policy_finite(y) && policy_finite(yaw);
     float best = POLICY_TOF_MAX_M * POLICY_TOF_MAX_M, bx = 0.0f, by = 0.0f;
-    int s, k, found = 0;
+    int s, k, bs = 0, bk = 0, found = 0;
     if (mem->calls % POLICY_MEMORY_EVERY == 0u) {
         const int slot = (int)((mem->calls / POLICY_MEMORY_EVERY) % POLICY_MEMORY_SLOTS);
         float sy = 0.0f, cy = 1.0f;
@@ -244,6 +246,8 @@ static void policy_memory_step(policy_memory_t *mem, const float *src, float *se
                     best = d2;
                     bx = dx;
                     by = dy;
+                    bs = s;
+                    bk = k;
                     found = 1;
                 }
             }
@@ -251,9 +255,30 @@ static void policy_memory_step(policy_memory_t *mem, const float *src, float *se
     }
     if (found) {
         const float r = policy_sqrt(best);
+        const float px = mem->x[bs][bk], py = mem->y[bs][bk];
+        float sx = 0.0f, sy = 0.0f, n;
+        /* aim at the obstacle, not its nearest hit: the sum of the hits within
+         * POLICY_MEMORY_CLUSTER_M of that one, seen from the drone */
+        for (s = 0; s < POLICY_MEMORY_SLOTS; ++s) {
+            for (k = 0; k < POLICY_TOF_ZONES; ++k) {
+                if (mem->hit[s][k]) {
+                    const float ex = mem->x[s][k] - px, ey = mem->y[s][k] - py;
+                    if (ex * ex + ey * ey < POLICY_MEMORY_CLUSTER_M * POLICY_MEMORY_CLUSTER_M) {
+                        sx += mem->x[s][k] - x;
+                        sy += mem->y[s][k] - y;
+                    }
+                }
+            }
+        }
+        n = policy_sqrt(sx * sx + sy * sy);
         seen[0] = r;
-        seen[1] = bx / r;
-        seen[2] = by / r;
+        if (n > 1e-6f) {
+            seen[1] = sx / n;
+            seen[2] = sy / n;
+        } else {
+            seen[1] = bx / r;
+            seen[2] = by / r;
+        }
     } else {
         seen[0] = POLICY_TOF_MAX_M;
         seen[1] = 0.0f;

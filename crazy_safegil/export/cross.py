@@ -29,9 +29,11 @@ The ToF memory's step inside `policy_features` (`memory_step_cost`) is modelled 
 call: a sampling step with every kept zone a hit. Per kept (row, zone) of the scan: the hit byte
 and its branch, two VLDR of the stored point, two VSUB, VMUL + VMLA, VCMP/VMRS and the branch,
 ~14 cycles (the memory lives in RAM: no flash wait states); per zone stored on a sampling step
-~25 (the zone's cos and sin from flash, 4 FPU multiply-adds, the range test, three stores); and
-~300 fixed: the yaw's sin/cos polynomials (~60), the finite checks and slot index, the Newton sqrt
-(4 VDIV) and the two divisions of the unit vector, and the call.
+~25 (the zone's cos and sin from flash, 4 FPU multiply-adds, the range test, three stores); a
+second scan that adds up the hits near the nearest one (the direction's aim), per kept (row, zone)
+the same ~14 and, at worst every hit in that cluster, two VSUB and two VADD more, ~18; and ~360
+fixed: the yaw's sin/cos polynomials (~60), the finite checks and slot index, two Newton sqrt (4
+VDIV each) and the two divisions of the unit vector, and the call.
 """
 from __future__ import annotations
 
@@ -52,7 +54,8 @@ ARM_FLAGS = ("-std=c99", "-ffreestanding", "-Wall", "-Wextra", "-Werror", "-Wdou
 CPU_HZ = 168e6
 CYCLES = {"mac": 7.5, "tanh": 50.0, "neuron": 12.0, "input": 15.0, "call": 200.0,
           "tan": 45.0, "corner": 30.0, "search": 150.0,
-          "memory_scan": 14.0, "memory_store": 25.0, "memory_fixed": 300.0}
+          "memory_scan": 14.0, "memory_aim": 18.0, "memory_store": 25.0,
+          "memory_fixed": 360.0}
 GUIDANCE_EVALUATIONS = 5          # V(x; dbar) and the 4 corners
 BUDGET_MS = 10.0                  # the app's 100 Hz period
 TANH_FLOPS = 21           # 6 FMA-like steps (12) + 1 mul in p, 3 in q (6), 1 div, x*x
@@ -132,9 +135,11 @@ def guidance_step_cost(layers) -> dict:
 
 def memory_step_cost(slots: int, zones: int) -> dict:
     """Cycle-model time of the ToF memory's step at its worst (a sampling step, every kept zone a
-    hit): slots x zones distance tests, zones stores, the fixed part."""
-    cycles = CYCLES["memory_scan"] * slots * zones + CYCLES["memory_store"] * zones + CYCLES["memory_fixed"]
-    return {"distance_tests": slots * zones, "cycles_est": int(round(cycles)),
+    hit and in the nearest one's cluster): two scans of slots x zones distance tests, zones stores,
+    the fixed part."""
+    cycles = ((CYCLES["memory_scan"] + CYCLES["memory_aim"]) * slots * zones + CYCLES["memory_store"] * zones
+              + CYCLES["memory_fixed"])
+    return {"distance_tests": 2 * slots * zones, "cycles_est": int(round(cycles)),
             "time_ms_est_168mhz": cycles / CPU_HZ * 1e3}
 
 
