@@ -132,8 +132,7 @@ def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoCon
 
     tcfg = train_config(cfg, seed)
     # the ToF memory is replayed from the datasets at training: its definition is part of the model
-    key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg),
-               tofmemory.definition(), "run records its memory")
+    key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg), tofmemory.definition())
     out = cache / "train" / f"{method}-k{demos}-s{seed}-{key}"
     if _cached_json(out / "config.json") is None:
         shutil.rmtree(out, ignore_errors=True)       # a damaged cache entry is the demo's own: retrained
