@@ -328,6 +328,125 @@ def test_udp_takeoff_hover_and_reconnect(udp_sim):
     assert udp_sim.peers_seen == 2
 
 
+def test_udp_client_keeps_its_link_against_a_flooding_sender(udp_sim):
+    """Issue 30: 600 one-byte datagrams at 200 Hz from another local socket, during a real-time
+    hover, switched the peer 639 times and lost the pilot's link. Now the client keeps it: the
+    flooder gets no telemetry and moves nothing, and the client's own malformed datagrams are
+    ignored as bad packets."""
+    import socket
+    import threading
+
+    scf = open_link(udp_sim.uri)
+    flood_done = threading.Event()
+    try:
+        wait_params(scf)
+        rec = LogRecorder(scf.cf, "state", STATE_VARS, period_ms=10)
+        hover(scf.cf, 1.5, z=0.5, realtime=True)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as flooder:
+            flooder.bind(("127.0.0.1", 0))
+            flooder.settimeout(0.001)
+
+            def flood():
+                try:
+                    for i in range(600):          # bounded: 3 s at 200 Hz
+                        flooder.sendto(bytes([i % 0xFF]), udp_sim.address)    # never the 0xFF scan probe
+                        time.sleep(0.005)
+                finally:
+                    flood_done.set()
+
+            sender = threading.Thread(target=flood, name="flooder", daemon=True)
+            n_before = len(rec.samples)
+            sender.start()
+            deadline = time.monotonic() + 10.0
+            while not flood_done.is_set() and time.monotonic() < deadline:
+                hover(scf.cf, 0.1, z=0.5, realtime=True)
+            sender.join(timeout=5.0)
+            assert flood_done.is_set(), "the flood did not finish"
+            stolen = 0
+            try:
+                while True:
+                    flooder.recv(64)
+                    stolen += 1
+            except (socket.timeout, BlockingIOError, ConnectionRefusedError):
+                pass
+        arrivals = [s[2] for s in rec.samples[n_before:]]
+        assert udp_sim.peers_seen == 1, f"{udp_sim.peers_seen} peer switches"
+        assert stolen == 0, f"the flooder received {stolen} datagrams"
+        assert len(arrivals) > 100 and max(b - a for a, b in zip(arrivals, arrivals[1:])) < 0.5
+        assert rec.latest()["stateEstimate.z"] == pytest.approx(0.5, abs=0.08)
+        # Malformed one-byte datagrams from the client itself: bad packets, nothing more. (0xFD, the
+        # link source request, is well formed with any payload: cflib answers its reply with a new
+        # connection setup, as with a real Crazyflie.)
+        for h in (0x0C, 0x2C, 0x2D, 0x30, 0x3C, 0x4C, 0x5C, 0x5D, 0x7C, 0x8C, 0x9C, 0xDC, 0xFC):
+            scf.cf.link.socket.send(bytes([h]))
+        n = len(rec.samples)
+        hover(scf.cf, 0.5, z=0.5, realtime=True)
+        assert rec.wait_for(n + 20)[-1][1]["stateEstimate.z"] == pytest.approx(0.5, abs=0.08)
+        assert "internal error" not in udp_sim.drone.services.bad_packets
+        assert not udp_sim.drone.fw.crashed and udp_sim.drone.fw.is_flying
+        assert udp_sim.peers_seen == 1
+        scf.cf.commander.send_stop_setpoint()
+    finally:
+        flood_done.set()
+        scf.close_link()
+
+
+def test_udp_link_passes_to_the_next_sender_once_the_client_is_silent(caplog):
+    """The second sender's packets wait (one warning) and are replayed in order when the client
+    has been silent for the link timeout: a connect begun meanwhile completes without resends."""
+    import socket
+    import struct
+
+    from conftest import free_udp_port
+
+    from crazy_safegil.course.scene import load_scene
+    from crazy_safegil.sim.drone import SimulatedCrazyflie
+    from crazy_safegil.sim.udp import UdpServer
+
+    def echo(i):            # the link echo cflib's latency ping uses (<Bd): answered to the client
+        return bytes([0xFC]) + struct.pack("<Bd", i, 0.0)
+
+    def replies(s):
+        got = []
+        try:
+            while True:
+                got.append(s.recv(64))
+        except socket.timeout:
+            return [r for r in got if r[0] == 0xFC]       # the echoes, not the console or log
+
+    drone = SimulatedCrazyflie(load_scene("w22"), seed=1, noise_scale=0.0)
+    server = UdpServer(drone, "127.0.0.1", free_udp_port(), link_timeout_s=0.3).start()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+        try:
+            for s in (a, b):
+                s.bind(("127.0.0.1", 0))
+                s.settimeout(0.1)
+            a.sendto(echo(1), server.address)
+            assert replies(a) == [echo(1)]
+            with caplog.at_level(logging.WARNING, logger="crazy_safegil.sim.udp"):
+                for i in range(5):
+                    b.sendto(echo(10 + i), server.address)
+                    a.sendto(echo(2 + i), server.address)       # the client is still talking
+                assert replies(b) == []
+                assert len(replies(a)) == 5
+            held_back = [r for r in caplog.records if "held back" in r.getMessage()]
+            assert len(held_back) == 1 and server.peers_seen == 1
+            for i in range(8):          # the client talks on past the link timeout: b's 5 go stale
+                a.sendto(echo(40 + i), server.address)
+                time.sleep(0.05)
+            assert len(replies(a)) == 8
+            b.sendto(echo(20), server.address)
+            # a falls silent: 0.3 s later b's fresh waiting packet is replayed to it.
+            b.settimeout(1.0)
+            assert b.recv(64) == echo(20)
+            assert server.peers_seen == 2 and server.foreign_dropped == 5   # the older ones, stale
+            a.sendto(echo(30), server.address)
+            assert replies(a) == []
+        finally:
+            server.stop()
+
+
 def test_udp_scan_finds_the_server(udp_sim, monkeypatch):
     import cflib.crtp.udpdriver as udpdriver
     from cflib.crtp.udpdriver import UdpDriver
