@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import os
+import re
 import sys
 
 from crazy_safegil import __version__
@@ -39,12 +41,20 @@ NESTED: dict[str, str] = {
 }
 
 
+class CommandLineError(UserError):
+    """A bad argument, found while parsing: main() prints it as one line and returns 2."""
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a bad argument is one line (what was wrong; --help says the rest), like every
-    other expected error of the CLI. Subcommand parsers are of the same class."""
+    other expected error of the CLI, and main() returns 2 rather than exiting from inside
+    parse_args. Subcommand parsers are of the same class."""
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        # A range from crazy_safegil.validate reads "--noise must be in [0, 10], got nan", as the
+        # configs' own checks do, not "argument --noise: must be ...".
+        message = re.sub(r"^argument (\S+): must ", r"\1 must ", message)
+        raise CommandLineError(f"{self.prog}: error: {message} (see {self.prog} --help)")
 
 
 _DISK_ERRNOS = {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENOSPC, errno.EDQUOT}
@@ -73,16 +83,27 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     name = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only=name if name in COMMANDS else "")
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except CommandLineError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()          # a closed pipe shows here, inside the handlers below
+        return rc
     except (UserError, SimError) as exc:
         # Expected bad input: one line that says what is wrong and what to do.
         print(f"safegil {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`safegil data info DS | head -1`): what it wanted it has. Python would
+        # print a traceback while flushing stdout at exit; point stdout at /dev/null first.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141         # 128 + SIGPIPE, what a shell tool killed by the pipe returns
     except OSError as exc:
         if exc.errno not in _DISK_ERRNOS:
             raise

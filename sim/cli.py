@@ -6,6 +6,8 @@ import logging
 import signal
 import threading
 
+from crazy_safegil import validate
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="serve a simulated Crazyflie over UDP (cflib: udp://127.0.0.1:PORT)",
@@ -13,13 +15,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "one CRTP packet per datagram, in real time. Unmodified cflib scripts "
                                    "connect with udp://HOST:PORT.")
     p.add_argument("--scene", default="w22", help="built-in scene (empty, w11, w22, w22c, w23) or a .json path")
-    p.add_argument("--udp", type=int, default=19850, metavar="PORT", help="UDP port (default 19850, what cflib scans)")
+    p.add_argument("--udp", type=validate.arg_int(1, 65535), default=19850, metavar="PORT",
+                   help="UDP port (default 19850, what cflib scans)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise", type=float, default=1.0, help="sensor noise scale (0 = exact sensors)")
-    p.add_argument("--auto-reset", type=float, default=None, metavar="S",
+    p.add_argument("--seed", type=validate.arg_seed(), default=0)
+    p.add_argument("--noise", type=validate.arg_float(0.0, 10.0), default=1.0,
+                   help="sensor noise scale (0 = exact sensors)")
+    p.add_argument("--auto-reset", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=None,
+                   metavar="S",
                    help="put the drone back at the start S seconds after a crash")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--duration", type=validate.arg_float(0.0, 1e6, lo_open=True, unit="s"), default=None, metavar="S",
+                   help="stop after S seconds")
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(func=run_sim)
 
@@ -31,8 +37,6 @@ def run_sim(args) -> int:
     from crazy_safegil.sim.udp import UdpServer
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
-    if not 0 < args.udp < 65536:
-        raise SimError(f"--udp {args.udp} is not a port number (1..65535)")
     scene = load_scene(args.scene)
     drone = SimulatedCrazyflie(scene, args.seed, noise_scale=args.noise)
     drone.fw.config.auto_reset_s = args.auto_reset

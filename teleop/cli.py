@@ -5,6 +5,7 @@ import argparse
 import logging
 import sys
 
+from crazy_safegil import validate
 from crazy_safegil.errors import UserError
 
 KNOWN_SCHEMES = ("radio://", "usb://", "udp://", "sim://", "tcp://", "serial://")
@@ -23,14 +24,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="the drone computes the disturbance itself (its app's on-board guidance, exported to C_DIR "
                         "by `safegil guidance export`): the pilot's command is sent, the drone's d and V recorded. "
                         "A sim:// drone runs the C of C_DIR; a real one must carry the same guidance (checked)")
-    p.add_argument("--dmax", type=float, default=0.3, help="dbar ~ U(0, dmax) each step (default 0.3)")
-    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=0.3,
+                   help="dbar ~ U(0, dmax) each step (default 0.3)")
+    p.add_argument("--episodes", type=validate.arg_int(1, 100_000), default=1)
     p.add_argument("--out", required=True, help="dataset folder (new, or existing with --append)")
     p.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timeout", type=float, default=30.0, metavar="S", help="longest episode (s)")
-    p.add_argument("--max-angle", type=float, default=25.0, metavar="DEG", help="roll/pitch limit (deg)")
-    p.add_argument("--filter-margin", type=float, default=0.05, metavar="M",
+    p.add_argument("--seed", type=validate.arg_seed(), default=0)
+    p.add_argument("--timeout", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=30.0, metavar="S",
+                   help="longest episode (s)")
+    p.add_argument("--max-angle", type=validate.arg_float(0.0, 25.0, lo_open=True, unit="deg"), default=25.0,
+                   metavar="DEG", help="roll/pitch limit (deg)")
+    p.add_argument("--filter-margin", type=validate.arg_float(-10.0, 10.0, unit="m"), default=0.05, metavar="M",
                    help="last-resort filter: drop the disturbance when V < M (m)")
     p.add_argument("--filter-takeover", action="store_true", help="... and fly the safe control instead")
     p.add_argument("--mapping", help="gamepad mapping: xbox (default layout), ps (DualShock 4 / DualSense), "

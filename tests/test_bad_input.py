@@ -40,7 +40,7 @@ FLY = ["fly", "--uri", "sim://w22?lockstep=1", "--pilot", "scripted"]
     (["--episodes", "0"], "--episodes must be in [1, "),
     (["--seed", "-1"], "--seed must be in [0, "),
     (["--filter-margin", "inf"], "--filter-margin must be"),
-    (["--max-angle", "x"], "invalid float value"),
+    (["--max-angle", "x"], "--max-angle must be a number, got 'x'"),
 ])
 def test_fly_arguments(capsys, tmp_path, args, text):
     one_line(capsys, FLY + ["--out", tmp_path / "ds", *args], text)

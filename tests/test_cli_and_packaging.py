@@ -26,11 +26,11 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 @pytest.mark.parametrize("args, message", [
     (["sim", "--scene", "atlantis", "--duration", "0.1"], "unknown scene 'atlantis'"),
     (["sim", "--scene", "/nonexistent/scene.json", "--duration", "0.1"], "not found"),
-    (["sim", "--udp", "70000", "--duration", "0.1"], "not a port number"),
+    (["sim", "--udp", "70000", "--duration", "0.1"], "--udp must be in [1, 65535], got 70000"),
     (["fly", "--uri", "sim://atlantis", "--pilot", "scripted", "--out", "/tmp/never-written"],
      "unknown scene 'atlantis'"),
     (["demo", "--full", "--tiny"], "exclude each other"),
-    (["demo", "--tiny", "--eval-seed-base", "-1"], "must be >= 0"),
+    (["demo", "--tiny", "--eval-seed-base", "-1"], "must be in [0, 4294967295], got -1"),
     (["demo", "--tiny", "--demos", "4,2"], "distinct increasing counts"),
     (["demo", "--tiny", "--demos", "2,four"], "comma-separated whole numbers"),
 ])

@@ -55,18 +55,20 @@ def _one_error_line(capsys, argv, needle):
 @pytest.mark.parametrize("argv,needle", [
     (["study", "dubins", "--methods", "bc,nope"], "unknown method 'nope'"),
     (["study", "boat"], "unknown study 'boat'"),
-    (["study", "dubins", "--seed-bases", "1,x"], "give comma-separated integers >= 0"),
+    (["study", "dubins", "--seed-bases", "1,x"], "--seed-bases must be a whole number, got 'x'"),
     (["study", "dubins", "--seed-bases", ","], "--seed-bases is empty"),
-    (["study", "dubins", "--seed-bases", "2,-1"], "integers >= 0"),
+    (["study", "dubins", "--seed-bases", "2,-1"], "--seed-bases must be in [0, 4294967295], got -1"),
     (["study", "dubins", "--seed-bases", "5,5"], "repeats a base"),
     (["study", "dubins", "--observation", "camera"], "no observation 'camera'"),
     (["study", "dubins", "--ray", "localhost:notaport"], "is not HOST:PORT"),
     (["study", "dubins", "--demos", ","], "--demos is empty"),
     (["study", "dubins", "--demos", ""], "--demos is empty"),
-    (["study", "dubins", "--dmax", "1.5"], "outside [0, 1]"),
-    (["study", "taxi", "--dmax", "-0.1"], "outside [0, 1]"),
-    (["study", "dubins", "--ablate-dmax", "0.2,2"], "outside [0, 1]"),
-    (["study", "dubins", "--seeds", "0"], ">= 1"),
+    (["study", "dubins", "--dmax", "1.5"], "--dmax must be in [0, 1], got 1.5"),
+    (["study", "taxi", "--dmax", "-0.1"], "--dmax must be in [0, 1], got -0.1"),
+    (["study", "dubins", "--ablate-dmax", "0.2,2"], "--ablate-dmax must be in [0, 1], got 2"),
+    (["study", "dubins", "--seeds", "0"], "--seeds must be in [1, 1000], got 0"),
+    (["study", "dubins", "--horizon", "0"], "--horizon must be in (0, 1000] s, got 0"),
+    (["study", "dubins", "--demos", "1e20"], "--demos must be in [1, 10000], got 100000000000000000000"),
 ])
 def test_bad_input_is_one_line(capsys, argv, needle):
     _one_error_line(capsys, argv, needle)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crazy_safegil import validate
 from crazy_safegil.demo.config import UNSEEN, DemoConfig
 from crazy_safegil.errors import UserError
 
@@ -22,17 +23,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tiny", action="store_true", help="a seconds-long run (tests)")
     p.add_argument("--out", default="out/demo", help="report folder (default out/demo)")
     p.add_argument("--cache", default="cache/demo", help="stage cache (default cache/demo)")
-    p.add_argument("--trials", type=int, default=None, help="evaluation flights per cell")
-    p.add_argument("--seeds", type=int, default=None, help="policy training seeds")
+    p.add_argument("--trials", type=validate.arg_int(1, 10_000), default=None, help="evaluation flights per cell")
+    p.add_argument("--seeds", type=validate.arg_int(1, 1000), default=None, help="policy training seeds")
     p.add_argument("--demos", default=None, metavar="K1,K2,...",
                    help="demonstrations per training scene for the learning curve (default 2,4,8); the largest "
                         "is collected and gives the tables")
-    p.add_argument("--dmax", type=float, default=None, help="SAFE-GIL's dmax (fraction of 25 deg; default 0.3)")
-    p.add_argument("--eval-seed-base", type=int, default=None, metavar="N",
+    p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=None,
+                   help="SAFE-GIL's dmax (fraction of 25 deg; default 0.3)")
+    p.add_argument("--eval-seed-base", type=validate.arg_seed(), default=None, metavar="N",
                    help="first seed of the evaluation starts (default 10000); another base flies starts never seen")
-    p.add_argument("--pilot-seed-base", type=int, default=None, metavar="N",
+    p.add_argument("--pilot-seed-base", type=validate.arg_seed(), default=None, metavar="N",
                    help="seed of the scripted pilot's demonstrations (default 0)")
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
+    p.add_argument("--jobs", type=validate.arg_int(1, 1024), default=None, metavar="N",
                    help="worker processes that train and fly the policies (default: one per CPU); "
                         "the results do not depend on it")
     p.add_argument("--features", default=None, help="policy inputs, as `safegil train --features` (e.g. x,y,vx,vy,tof)")

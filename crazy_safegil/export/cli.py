@@ -3,6 +3,12 @@ from __future__ import annotations
 
 import sys
 
+from crazy_safegil import validate
+from crazy_safegil.course.body import MAX_TILT_DEG
+
+# Inputs a --check compares: 10000 take about a second; a million, minutes.
+MAX_CHECK = 1_000_000
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -12,7 +18,7 @@ def register(subparsers) -> None:
     p.add_argument("run", metavar="RUN_DIR", help="a run directory written by `safegil train`")
     p.add_argument("--onnx", metavar="FILE.onnx")
     p.add_argument("--c", dest="c_dir", metavar="DIR", help="folder for the three C files")
-    p.add_argument("--check", type=int, default=10000, metavar="N",
+    p.add_argument("--check", type=validate.arg_int(0, MAX_CHECK), default=10000, metavar="N",
                    help="compare the host-built C with onnxruntime on N seeded inputs (0: skip; default 10000)")
     p.set_defaults(func=run_export)
 
@@ -23,11 +29,15 @@ def register(subparsers) -> None:
                     "collision rate, goal rate and closest approaches.")
     e.add_argument("--policy-c", required=True, metavar="DIR", help="folder written by `safegil export --c`")
     e.add_argument("--scene", required=True, help="w11, w22, w23, w22c, empty or a scene .json")
-    e.add_argument("--trials", type=int, default=20)
-    e.add_argument("--seed-base", type=int, default=0, help="trial k starts from seed B + k")
-    e.add_argument("--max-time", type=float, default=20.0, help="s per trial")
-    e.add_argument("--max-angle", type=float, default=15.0, help="deg: the app's angle cap (safegil.maxAngle)")
-    e.add_argument("--noise", type=float, default=1.0, help="sensor noise scale (0 = exact sensors)")
+    e.add_argument("--trials", type=validate.arg_int(1, 100_000), default=20)
+    e.add_argument("--seed-base", type=validate.arg_seed(), default=0, help="trial k starts from seed B + k")
+    e.add_argument("--max-time", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=20.0,
+                   help="s per trial")
+    e.add_argument("--max-angle", type=validate.arg_float(0.0, MAX_TILT_DEG, lo_open=True,
+                                                          unit="deg (the firmware's tilt limit)"),
+                   default=15.0, help="deg: the app's angle cap (safegil.maxAngle)")
+    e.add_argument("--noise", type=validate.arg_float(0.0, 10.0), default=1.0,
+                   help="sensor noise scale (0 = exact sensors)")
     e.add_argument("--out", metavar="FILE.json", help="default out/sim_eval/SCENE-seedB.json")
     e.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     e.add_argument("--torch-run", metavar="RUN_DIR", help="also fly the torch policy of RUN_DIR on the same trials")
@@ -55,7 +65,7 @@ def register_nested(command: str, parser) -> None:
     e.add_argument("dir", help="a folder written by `safegil guidance build`")
     e.add_argument("--c", dest="c_dir", required=True, metavar="OUT", help="folder for the three C files")
     e.add_argument("--scene", help="refuse unless DIR was built for this scene (name or .json)")
-    e.add_argument("--check", type=int, default=10000, metavar="N",
+    e.add_argument("--check", type=validate.arg_int(0, MAX_CHECK), default=10000, metavar="N",
                    help="compare the host-built C with onnxruntime, and its d* with the host search, on N seeded "
                         "states (0: skip; default 10000)")
     e.set_defaults(func=run_guidance_export)
@@ -123,20 +133,12 @@ def run_export(args) -> int:
 
 
 def run_sim_eval(args) -> int:
-    from crazy_safegil import validate
-    from crazy_safegil.course.body import MAX_TILT_DEG
     from crazy_safegil.course.scene import load_scene
     from crazy_safegil.export.evaluate import fly_batch, write_json
     from crazy_safegil.export.host import CPolicy
     from crazy_safegil.export.onboard import OnboardPolicyApp, TorchPolicyApp
     from crazy_safegil.files import check_new_file
 
-    validate.integer(args.trials, "--trials", 1, 100_000)
-    validate.integer(args.seed_base, "--seed-base", 0, 2**32 - 1)
-    validate.number(args.max_time, "--max-time", 0.0, 3600.0, lo_open=True, unit="s")
-    validate.number(args.max_angle, "--max-angle", 0.0, MAX_TILT_DEG, lo_open=True,
-                    unit="deg (the firmware's tilt limit)")
-    validate.number(args.noise, "--noise", 0.0, 10.0)
     scene = load_scene(args.scene)
     out = check_new_file(args.out or f"out/sim_eval/{scene.name}-seed{args.seed_base}.json", args.overwrite)
     policy = CPolicy(args.policy_c)

@@ -5,6 +5,8 @@ import argparse
 import json
 import sys
 
+from crazy_safegil import validate
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("guidance", help="build, check and plot the Crazyflie guidance model",
@@ -15,11 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     b = gsub.add_parser("build", help="solve, distil and export the guidance model of a scene")
     b.add_argument("--scene", required=True, help="built-in scene (w11, w22, w23, w22c, empty) or a .json path")
     b.add_argument("--out", required=True, help="output directory")
-    b.add_argument("--cell", type=float, default=None, metavar="M", help="grid position resolution (m)")
-    b.add_argument("--v-points", type=int, default=None, help="grid points per velocity axis")
-    b.add_argument("--levels", type=int, default=None, help="dbar levels solved on the grid")
-    b.add_argument("--samples", type=int, default=None, help="distillation samples")
-    b.add_argument("--epochs", type=int, default=None, help="distillation epochs")
+    b.add_argument("--cell", type=validate.arg_float(0.02, 1.0, unit="m"), default=None, metavar="M",
+                   help="grid position resolution (m)")
+    b.add_argument("--v-points", type=validate.arg_int(3, 201), default=None, help="grid points per velocity axis")
+    b.add_argument("--levels", type=validate.arg_int(2, 101), default=None, help="dbar levels solved on the grid")
+    b.add_argument("--samples", type=validate.arg_int(1000, 100_000_000), default=None, help="distillation samples")
+    b.add_argument("--epochs", type=validate.arg_int(1, 100_000), default=None, help="distillation epochs")
     b.add_argument("--device", default="cpu", help="grid solver device (cpu, cuda)")
     b.add_argument("--no-compile", action="store_true", help="run the solver eagerly (no torch.compile)")
     b.add_argument("--force", action="store_true", help="rebuild even if the directory matches")
@@ -30,8 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl = gsub.add_parser("plot", help="draw V and d* slices over the scene")
     pl.add_argument("dir")
     pl.add_argument("--out", default=None, help="PNG path (default DIR/slices.png)")
-    pl.add_argument("--dbar", type=float, default=0.3)
-    pl.add_argument("--v", type=float, nargs=2, default=(0.5, 0.0), metavar=("VX", "VY"),
+    pl.add_argument("--dbar", type=validate.arg_float(0.0, 1.0), default=0.3)
+    pl.add_argument("--v", type=validate.arg_float(-10.0, 10.0, unit="m/s"), nargs=2, default=(0.5, 0.0),
+                    metavar=("VX", "VY"),
                     help="velocity of the slice (m/s)")
     pl.set_defaults(func=run_plot)
 

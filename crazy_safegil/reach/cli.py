@@ -5,6 +5,7 @@ import argparse
 import json
 import math
 
+from crazy_safegil import validate
 from crazy_safegil.errors import UserError
 
 # Below this many cells an eager solve takes less than a cold compile.
@@ -66,8 +67,7 @@ def _run_reach(args) -> int:
     if args.threads is not None:
         import torch
 
-        from crazy_safegil import validate
-        torch.set_num_threads(validate.integer(args.threads, "--threads", 1, 1024))
+        torch.set_num_threads(args.threads)
     say = None if args.quiet else (lambda s: print(f"  {s}", flush=True))
     vf = compute(args.system, args.scene, grid, lv, settings, args.device, params, progress=say)
     path = io.save(args.out, vf)
@@ -104,8 +104,8 @@ def register(subparsers) -> None:
     p.add_argument("--scene", required=True, help="built-in scene name or a scene .json file")
     p.add_argument("--grid", help="points per axis: N or N,N,... (default: the scene's)")
     p.add_argument("--dbar", help="disturbance levels D[,D...] (fractions of each input's disturbance scale)")
-    p.add_argument("--dmax", type=float, help="with --levels: K levels evenly from 0 to X")
-    p.add_argument("--levels", type=int)
+    p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), help="with --levels: K levels evenly from 0 to X")
+    p.add_argument("--levels", type=validate.arg_int(1, 101))
     p.add_argument("--out", required=True, help="output .npz")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. v=1.0")
@@ -115,11 +115,16 @@ def register(subparsers) -> None:
     p.add_argument("--integrator", default="rk2", choices=list(INTEGRATORS))
     p.add_argument("--dissipation", default="global", choices=DISSIPATIONS)
     p.add_argument("--boundary", default="extrapolate", choices=BOUNDARIES)
-    p.add_argument("--cfl", type=float, default=0.75)
-    p.add_argument("--tol", type=float, default=1e-3, help="convergence: max |dV| over --window below this")
-    p.add_argument("--window", type=float, default=0.5, help="s")
-    p.add_argument("--max-horizon", type=float, default=60.0, help="s; stop unconverged past this")
-    p.add_argument("--horizon", type=float, help="s; solve to exactly this horizon instead of to convergence")
+    p.add_argument("--cfl", type=validate.arg_float(0.0, 1.0, lo_open=True), default=0.75,
+                   help="time step as a fraction of the stable one (0, 1]; a solve needing over "
+                        "reach.solver.MAX_STEPS steps is refused")
+    p.add_argument("--tol", type=validate.arg_float(0.0, 10.0, lo_open=True), default=1e-3,
+                   help="convergence: max |dV| over --window below this")
+    p.add_argument("--window", type=validate.arg_float(0.0, 1e4, lo_open=True, unit="s"), default=0.5, help="s")
+    p.add_argument("--max-horizon", type=validate.arg_float(0.0, 1e5, lo_open=True, unit="s"), default=60.0,
+                   help="s; stop unconverged past this")
+    p.add_argument("--horizon", type=validate.arg_float(0.0, 1e5, lo_open=True, unit="s"),
+                   help="s; solve to exactly this horizon instead of to convergence")
     p.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N")
     p.add_argument("--compile", default="auto", choices=("auto", "on", "off"),
                    help="where the fused stage does not apply (--fused off, CUDA, coupled Hamiltonians): fuse each "
@@ -129,7 +134,7 @@ def register(subparsers) -> None:
                    help="on CPU, run each RK stage as one C loop where the Hamiltonian splits per axis "
                         "(built with the system C compiler once per machine); off: torch ops")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
-    p.add_argument("--threads", type=int, help="torch CPU threads")
+    p.add_argument("--threads", type=validate.arg_int(1, 1024), help="torch CPU threads")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_run_reach)
 
@@ -138,10 +143,12 @@ def register(subparsers) -> None:
     q.add_argument("file", help="a .npz from `safegil reach`")
     q.add_argument("--slice", action="append", metavar="NAME=VALUE",
                    help="fix an axis, e.g. theta=0 (repeat, or comma-separate, for more)")
-    q.add_argument("--dbar", type=float, help="disturbance level (default: the largest in the file)")
+    q.add_argument("--dbar", type=validate.arg_float(0.0, 1.0),
+                   help="disturbance level (default: the largest in the file)")
     q.add_argument("--out", required=True, help="output .png")
-    q.add_argument("--arrows", type=int, default=15, help="arrows per side (0: none)")
-    q.add_argument("--lookahead", type=float, default=1.0, help="s, for the arrow directions")
+    q.add_argument("--arrows", type=validate.arg_int(0, 100), default=15, help="arrows per side (0: none)")
+    q.add_argument("--lookahead", type=validate.arg_float(0.0, 60.0, lo_open=True, unit="s"), default=1.0,
+                   help="s, for the arrow directions")
     q.set_defaults(func=_run_plot)
 
 

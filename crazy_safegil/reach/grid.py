@@ -101,6 +101,9 @@ class Grid:
                 "periodic": list(self.periodic)}
 
 
+MAX_POINTS_PER_AXIS = 100_000     # the solver's MAX_CELLS bounds the product; this, each size
+
+
 def parse_grid_spec(spec: str, ndim: int) -> tuple[int, ...]:
     """'101' -> 101 on every axis; '41,41,31' -> one size per axis."""
     try:
@@ -114,4 +117,6 @@ def parse_grid_spec(spec: str, ndim: int) -> tuple[int, ...]:
         raise UserError(f"bad --grid {spec!r}: the system has {ndim} state axes, got {len(sizes)} sizes")
     if any(s < 3 for s in sizes):
         raise UserError(f"bad --grid {spec!r}: use at least 3 points per axis")
+    if any(s > MAX_POINTS_PER_AXIS for s in sizes):
+        raise UserError(f"bad --grid {spec!r}: at most {MAX_POINTS_PER_AXIS} points per axis")
     return tuple(sizes)

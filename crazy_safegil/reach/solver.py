@@ -102,6 +102,10 @@ SETTLE = 3.0
 SMALL_CELLS = 300_000
 # Levels x grid points a solve may hold: a few arrays of this many floats (1 GB each at float32).
 MAX_CELLS = 250_000_000
+# Time steps a solve may need to reach its horizon (--horizon, else --max-horizon), judged from the
+# CFL step before the first one: the defaults need hundreds to a few thousand; a tiny --cfl or a
+# huge horizon would run for hours or days without a word.
+MAX_STEPS = 1_000_000
 
 
 @dataclass
@@ -335,6 +339,12 @@ def _solve(system, grid, failure, dbar, settings, device, progress) -> Solution:
     dt_cfl = torch.where(rate_bound > 0, settings.cfl / rate_bound.clamp_min(1e-300),
                          torch.full_like(rate_bound, settings.window)).tolist()  # no motion: any step is stable
     dt_cfl = [min(d, settings.window) for d in dt_cfl]
+    end = settings.horizon if settings.horizon is not None else settings.max_horizon
+    need = math.ceil(end / min(dt_cfl))
+    if need > MAX_STEPS:
+        raise UserError(f"this solve could need {need:.3g} time steps to reach {end:g} s at cfl {settings.cfl:g} "
+                        f"(step {min(dt_cfl):.3g} s), over the {MAX_STEPS:.0e} allowed; raise --cfl (default 0.75) "
+                        "or lower --max-horizon / --horizon")
 
     fixed = system.precomputed(xs, db)
     split = None

@@ -3,29 +3,12 @@ from __future__ import annotations
 
 import shlex
 import sys
-from pathlib import Path
 
+from crazy_safegil import validate
 from crazy_safegil.errors import UserError
 
-
-def _ints(spec: str, what: str) -> list[int]:
-    try:
-        out = [int(s) for s in spec.split(",") if s.strip()]
-    except ValueError:
-        raise UserError(f"{what} {spec!r}: give comma-separated integers, e.g. 5,10,20") from None
-    if not out:
-        raise UserError(f"{what} is empty; give comma-separated integers, e.g. 5,10,20")
-    return out
-
-
-def _floats(spec: str, what: str) -> list[float]:
-    try:
-        out = [float(s) for s in spec.split(",") if s.strip()]
-    except ValueError:
-        raise UserError(f"{what} {spec!r}: give comma-separated numbers, e.g. 0.2,0.4,0.6") from None
-    if not out:
-        raise UserError(f"{what} is empty; give comma-separated numbers, e.g. 0.2,0.4,0.6")
-    return out
+MAX_DEMOS = 10_000           # demonstrations per training
+MAX_GRID = 1_000            # value grid points per axis (the solver bounds the product)
 
 
 def register(sub) -> None:
@@ -38,26 +21,33 @@ def register(sub) -> None:
     p.add_argument("--methods", default="all", help="M[,M...] from bc, safegil, gaussian, uniform, dart, dagger, "
                                                      "safegil+dagger, bc+filter, safegil+filter (default: all)")
     p.add_argument("--demos", default=None, help="demonstration counts K[,K...] (dubins 5,10,20,40; taxi 2,5,10,20)")
-    p.add_argument("--seeds", type=int, default=None, help="training seeds per (method, demos, seed base) (10)")
-    p.add_argument("--eval-states", type=int, default=None, help="held-out evaluation starts per seed base (500)")
+    p.add_argument("--seeds", type=validate.arg_int(1, 1000), default=None,
+                   help="training seeds per (method, demos, seed base) (10)")
+    p.add_argument("--eval-states", type=validate.arg_int(1, 1_000_000), default=None,
+                   help="held-out evaluation starts per seed base (500)")
     bases = p.add_mutually_exclusive_group()
     bases.add_argument("--seed-bases", default=None,
                        help="B[,B...]: repeat the study for each seed base and report the spread (default 0)")
-    bases.add_argument("--seed-base", type=int, default=None, help="one seed base (same as --seed-bases B)")
+    bases.add_argument("--seed-base", type=validate.arg_seed(), default=None,
+                       help="one seed base (same as --seed-bases B)")
     p.add_argument("--observation", default=None, help="what the taxi policy sees: camera (default) or state")
-    p.add_argument("--dmax", type=float, default=None, help="SAFE-GIL disturbance bound, a fraction of the control "
+    p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=None,
+                   help="SAFE-GIL disturbance bound, a fraction of the control "
                                                              "bound in [0, 1] (dubins 0.6, taxi 0.5)")
     p.add_argument("--ablate-dmax", default=None, help="D[,D...]: also run SAFE-GIL at these bounds (Table I/II)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (local pool), or CPUs of a local Ray cluster")
+    p.add_argument("--jobs", type=validate.arg_int(1, 1024), default=1,
+                   help="worker processes (local pool), or CPUs of a local Ray cluster")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the tasks on Ray: alone, a local cluster of --jobs CPUs started for the study; "
                         "with HOST:PORT (or ray://HOST:PORT, or auto) an existing cluster")
     p.add_argument("--out", default=None, help="results.json path (default out/study-SYSTEM/results.json)")
     p.add_argument("--value", default=None, help="use this value-function .npz instead of the cached computation")
     p.add_argument("--grid", default=None, help="value grid N,N,N (default dubins 51,51,36, taxi 81,5,61)")
-    p.add_argument("--horizon", type=float, default=None, help="value horizon, s (default dubins 10, taxi 8)")
-    p.add_argument("--bc-steps", type=int, default=1000, help="BC gradient steps per training")
-    p.add_argument("--rounds", type=int, default=3, help="DAgger / DART rounds")
+    p.add_argument("--horizon", type=validate.arg_float(0.0, 1000.0, lo_open=True, unit="s"), default=None,
+                   help="value horizon, s (default dubins 10, taxi 8)")
+    p.add_argument("--bc-steps", type=validate.arg_int(1, 10_000_000), default=1000,
+                   help="BC gradient steps per training")
+    p.add_argument("--rounds", type=validate.arg_int(1, 100), default=3, help="DAgger / DART rounds")
     p.add_argument("--cache-dir", default="cache/reach")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true")
@@ -70,12 +60,7 @@ def _seed_bases(args) -> list[int]:
         return check_seed_bases([args.seed_base])
     if args.seed_bases is None:
         return [0]
-    try:
-        bases = [int(s) for s in args.seed_bases.split(",") if s.strip()]
-    except ValueError:
-        raise UserError(f"--seed-bases {args.seed_bases!r}: give comma-separated integers >= 0, "
-                        "e.g. 101,102,103") from None
-    return check_seed_bases(bases)
+    return check_seed_bases(validate.numbers(args.seed_bases, "--seed-bases", 0, validate.SEED_MAX, integers=True))
 
 
 def config_from_args(args):
@@ -87,20 +72,16 @@ def config_from_args(args):
     methods = list(METHODS) if args.methods == "all" else parse_methods(args.methods)
     grid = None
     if args.grid:
-        grid = _ints(args.grid, "--grid")
-        if len(grid) != 3:
-            raise UserError(f"--grid {args.grid!r}: give 3 sizes N,N,N")
-    if args.seeds is not None and args.seeds < 1 or args.eval_states is not None and args.eval_states < 1:
-        raise UserError("--seeds and --eval-states must be >= 1")
-    if args.bc_steps < 1 or args.rounds < 1:
-        raise UserError("--bc-steps and --rounds must be >= 1")
+        grid = validate.numbers(args.grid, "--grid", 3, MAX_GRID, count=3, integers=True)
     if args.ray is not None and not args.ray.strip():
         raise UserError("--ray ADDRESS is empty; give HOST:PORT, or --ray alone for a local cluster")
-    cfg = StudyConfig(system=args.system, methods=methods,
-                      demos=_ints(args.demos, "--demos") if args.demos is not None else list(d["demos"]),
+    demos = list(d["demos"]) if args.demos is None else validate.numbers(args.demos, "--demos", 1, MAX_DEMOS,
+                                                                         integers=True)
+    ablate = validate.numbers(args.ablate_dmax, "--ablate-dmax", 0.0, 1.0) if args.ablate_dmax else []
+    cfg = StudyConfig(system=args.system, methods=methods, demos=demos,
                       seeds=args.seeds or d["seeds"], eval_states=args.eval_states or d["eval_states"],
                       seed_bases=_seed_bases(args), dmax=d["dmax"] if args.dmax is None else args.dmax,
-                      jobs=args.jobs, ablate=_floats(args.ablate_dmax, "--ablate-dmax") if args.ablate_dmax else [],
+                      jobs=args.jobs, ablate=ablate,
                       bc_steps=args.bc_steps, rounds=args.rounds, grid=grid, horizon=args.horizon,
                       value_file=args.value, cache_dir=args.cache_dir, observation=args.observation,
                       ray=args.ray)
@@ -122,7 +103,7 @@ def run(args) -> int:
     from crazy_safegil.study import report
     from crazy_safegil.study.runner import run_study
     cfg = config_from_args(args)
-    out = Path(args.out or f"out/study-{cfg.system}/results.json")
+    out = report.check_out(args.out or f"out/study-{cfg.system}/results.json")
     result = run_study(cfg, quiet=args.quiet)
     command = "safegil " + " ".join(shlex.quote(a) for a in (getattr(args, "argv", None) or sys.argv[1:]))
     result["command"] = command

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import sys
 
+from crazy_safegil import validate
+
 
 def register(subparsers) -> None:
     from crazy_safegil.dataset.observation import DEFAULT_FEATURES
@@ -16,19 +18,21 @@ def register(subparsers) -> None:
                     f"{','.join(DEFAULT_FEATURES)} (no absolute x: see crazy_safegil/dataset/observation.py).")
     p.add_argument("data", nargs="+", metavar="DATA_DIR", help="dataset folder(s) recorded with `safegil fly`")
     p.add_argument("--out", required=True, metavar="RUN_DIR")
-    p.add_argument("--epochs", type=int, default=d.epochs, help=f"passes over the training frames (default {d.epochs})")
-    p.add_argument("--steps", type=int, help="gradient steps instead of --epochs")
+    p.add_argument("--epochs", type=validate.arg_int(1, 1_000_000), default=d.epochs,
+                   help=f"passes over the training frames (default {d.epochs})")
+    p.add_argument("--steps", type=validate.arg_int(1, 100_000_000), help="gradient steps instead of --epochs")
     p.add_argument("--hidden", default=",".join(map(str, d.hidden)), help="hidden widths (default 32,32,32)")
     p.add_argument("--activation", default=d.activation, help="tanh (default) or relu (the C exporter takes both)")
     p.add_argument("--features", default=",".join(DEFAULT_FEATURES),
                    help="inputs: names x,y,z,vx,vy,vz,roll,pitch,yaw,d0..d7,seen_m,seen_ux,seen_uy or groups "
                         "tof,seen,state,pos,vel,att (default y,vx,vy,tof,seen)")
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--weight-decay", type=float, default=d.weight_decay,
+    p.add_argument("--lr", type=validate.arg_float(0.0, 1.0, lo_open=True), default=d.lr)
+    p.add_argument("--batch-size", type=validate.arg_int(1, 1_000_000), default=d.batch_size)
+    p.add_argument("--weight-decay", type=validate.arg_float(0.0, 1.0), default=d.weight_decay,
                    help=f"L2 penalty on the weights (default {d.weight_decay:g})")
-    p.add_argument("--val-frac", type=float, default=d.val_frac, help="fraction of episodes held out")
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--val-frac", type=validate.arg_float(0.0, 1.0, hi_open=True), default=d.val_frac,
+                   help="fraction of episodes held out")
+    p.add_argument("--seed", type=validate.arg_seed(), default=d.seed)
     p.add_argument("--include-crashed", action="store_true", help="also learn from episodes that crashed")
     p.add_argument("--overwrite", action="store_true", help="replace an existing RUN_DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
