@@ -225,3 +225,31 @@ def test_network_value_is_the_grid_value_without_offset(coarse_guidance):
     with torch.no_grad():
         v_torch = net(torch.as_tensor(np.concatenate([x, b[:, None]], 1))).numpy()
     np.testing.assert_allclose(v_net, v_torch, atol=1e-4)
+
+
+def test_failure_distance_is_less_the_cylinder_radius_the_drones_and_the_margin():
+    """Issue 30: cylinders grown by the margin alone (the drone's radius left out) passed the suite.
+    l(x) at known points of w22 is the distance to a cylinder's centre (or to the wall) less the
+    cylinder's radius (none for a wall), the drone's radius and the margin."""
+    from dataclasses import replace
+
+    from crazy_safegil.course import geometry
+    from crazy_safegil.course.body import DRONE_RADIUS_M
+    from crazy_safegil.guidance import problem
+
+    scene = load_scene("w22")
+    cfg = problem.GuidanceConfig()
+    assert (DRONE_RADIUS_M, cfg.drone_radius_m, cfg.margin_m) == (0.06, 0.06, 0.05)
+    cyl = scene.cylinders[0]
+    assert (cyl.x_m, cyl.y_m, cyl.radius_m) == (1.5, 0.55, 0.165)
+    pts = np.array([[1.5 + 0.3, 0.55 + 0.4],     # 0.5 m from that cylinder's centre (nearest part)
+                    [1.5 - 0.165 - 0.3, 0.55],   # 0.3 m from its surface
+                    [1.5, 0.55],                 # its centre
+                    [0.5, 1.2]])                 # 0.3 m from the wall y = 1.5 (cylinders over 1 m away)
+    want = np.array([0.5 - 0.165 - 0.06 - 0.05, 0.3 - 0.06 - 0.05, -0.165 - 0.06 - 0.05, 0.3 - 0.06 - 0.05])
+    assert problem.clearance_fn(scene, cfg)(pts) == pytest.approx(want, abs=1e-9)
+    # Each term on its own: a bigger drone or margin shrinks l by exactly the difference.
+    assert problem.clearance_fn(scene, replace(cfg, drone_radius_m=0.1))(pts) == pytest.approx(want - 0.04, abs=1e-9)
+    assert problem.clearance_fn(scene, replace(cfg, margin_m=0.0))(pts) == pytest.approx(want + 0.05, abs=1e-9)
+    # The course's own clearance (the drone's body, no margin) agrees off the walls.
+    assert geometry.clearance_m(pts[:3], scene) - cfg.margin_m == pytest.approx(want[:3], abs=1e-9)

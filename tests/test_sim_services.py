@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from cflib.crazyflie.mem import MemoryElement, Poly4D
 from cflib.crtp.crtpstack import CRTPPacket
-from cfutil import FastClock, LogRecorder, open_link, wait_params, wait_until
+from cfutil import FastClock, LogRecorder, Truth, open_link, wait_params, wait_until
 
-from crazy_safegil.sim import dynamics, supervisor
+from crazy_safegil.sim import dynamics, highlevel, supervisor
 from crazy_safegil.sim.supervisor import State
 
 X, Y, Z, ROLL, YAW = dynamics.X, dynamics.Y, dynamics.Z, dynamics.ROLL, dynamics.YAW
@@ -130,6 +130,42 @@ def test_high_level_takeoff_go_to_land_reach_their_targets(flyer):
     wait_until(lambda: fw.hl.state == 3, 5)
     drone.advance(3.0)
     assert fw.state[0, Z] == 0.0 and fw.thrust_pwm == 0.0 and not fw.crashed and fw.hl.state == 0
+
+
+def test_high_level_land_ends_on_the_floor_with_the_motors_running(flyer):
+    """Issue 30: a land planned to end 0.2 m up (the motors cut there, a 0.2 m drop) passed the
+    suite. The planner's last setpoint is on the floor and the motors run until the planned descent
+    has ended; the firmware cuts them then (planner.h: "follow a trajectory, but cut motors when
+    it ends"), with the drone its z loop's lag above the floor: a drop of a few cm (simulator truth)."""
+    cf, drone = flyer
+    fw = drone.fw
+    hl = cf.high_level_commander
+    hl.takeoff(0.5, 2.0)
+    wait_until(lambda: fw.hl.state == highlevel.FLYING, 5)
+    drone.advance(3.0)
+    assert fw.state[0, Z] == pytest.approx(0.5, abs=0.03)
+    truth = Truth(drone)
+    goals = []                       # (t s, setpoint z m, motors running) of every planner output
+    plan = fw.hl.get_setpoint
+
+    def recorded(t, *estimate):
+        goal = plan(t, *estimate)
+        if isinstance(goal, highlevel.Eval):
+            goals.append((t, goal.pos[2], fw.is_flying))
+        return goal
+
+    fw.hl.get_setpoint = recorded
+    hl.land(0.0, 2.5)
+    wait_until(lambda: fw.hl.state == highlevel.LANDING, 5)
+    t_end = fw.hl.trajectory.t_begin + 2.5
+    drone.advance(4.0)
+    t_last, z_last, running = goals[-1]
+    assert z_last == pytest.approx(0.0, abs=1e-3), f"the land's last setpoint is {z_last:.3f} m up"
+    assert running and t_last >= t_end - 0.011, "the motors stopped before the planned descent ended"
+    stops = truth.stops_in_air
+    assert len(stops) <= 1 and all(z < 0.05 for z in stops), f"motors stopped at {stops} m"
+    assert len(truth.touchdowns_m_s) == 1 and truth.touchdowns_m_s[0] < 1.0, truth.touchdowns_m_s
+    assert fw.state[0, Z] == 0.0 and not fw.is_flying and not fw.crashed and fw.hl.state == highlevel.IDLE
 
 
 def test_uploaded_trajectory_is_flown(flyer):

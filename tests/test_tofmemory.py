@@ -86,6 +86,28 @@ def test_the_offline_replay_of_an_episode_is_the_online_memory():
     assert (online[..., 0] < 4.0).mean() > 0.5 and np.unique(online[..., 0]).size > 100
 
 
+def test_the_offline_replay_forgets_a_hit_when_the_online_memory_does():
+    """Issue 30: an offline replay that never forgot a hit passed the suite (in the random flights
+    above a newer hit is always nearer). One hit at the first step, then nothing in range: both
+    memories show it through step SLOTS x SAMPLE_EVERY - 1 (MEMORY_S less one step) and forget it
+    at the next, in each of two episodes replayed together."""
+    span = M.SLOTS * M.SAMPLE_EVERY
+    assert span * 0.01 == pytest.approx(M.MEMORY_S) == pytest.approx(4.0)
+    t = span + 3 * M.SAMPLE_EVERY
+    x, y, yaw = np.zeros(t), np.linspace(0.0, 0.3, t), np.zeros(t)      # drifting sideways, facing +x
+    tof = np.full((t, 8), 4.0, np.float32)
+    tof[0, 3:5] = 1.0                                                    # seen once, at step 0
+    mem = M.ToFMemory()
+    online = np.stack([step(mem, x[k], y[k], yaw[k], tof[k]) for k in range(t)])
+    offline = M.episode_features(x, y, yaw, tof)
+    np.testing.assert_allclose(offline, online, atol=1e-6)
+    assert (offline[:span, 0] < 1.2).all(), "the hit was forgotten early"
+    assert (offline[span:] == np.array(M.NOTHING, np.float32)).all(), "the hit outlived the memory time"
+    two = M.episodes_features(np.tile(x, 2), np.tile(y, 2), np.tile(yaw, 2), np.tile(tof, (2, 1)),
+                              np.repeat([7, 8], t))
+    np.testing.assert_allclose(two, np.tile(online, (2, 1)), atol=1e-6)
+
+
 def test_the_generated_c_computes_the_same_inputs(tmp_path):
     torch.manual_seed(0)
     export_model(PolicyMLP(len(DEFAULT_FEATURES), (16, 16)).eval(), DEFAULT_FEATURES, None, tmp_path / "c")
