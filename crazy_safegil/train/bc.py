@@ -106,63 +106,251 @@ def _split(groups: np.ndarray, frac: float, rng: np.random.Generator):
     return ~val, val
 
 
-def train_bc(states, actions, config: BCConfig = BCConfig(), groups=None, u_max=None) -> tuple[BCPolicy, TrainReport]:
-    """Fit a BCPolicy to (states [N, n], actions [N, m]); groups [N] are episode ids
-    for the validation split (default: every sample its own group)."""
+@dataclass(frozen=True)
+class BCProblem:
+    """One model to fit: states [N, n], actions [N, m], its config (seed, steps, lr, ...), episode
+    ids [N] for the validation split (None: every sample its own group) and the action bound."""
+    states: object
+    actions: object
+    config: BCConfig = BCConfig()
+    groups: object = None
+    u_max: object = None
+
+
+@dataclass
+class _Model:
+    """A problem made ready: its policy (initialised, normalisation set) and normalised splits."""
+    config: BCConfig
+    policy: BCPolicy
+    St: torch.Tensor             # training states [n, in] (raw: the final loss goes through the policy)
+    At_n: torch.Tensor           # training actions, normalised
+    Xt: torch.Tensor             # training states, normalised
+    Xv: torch.Tensor
+    Av_n: torch.Tensor
+    n_val: int
+    history: list = field(default_factory=list)
+    best: float = math.inf
+    best_step: int = 0
+    best_params: list | None = None
+    loss_val: float | None = None
+
+
+def _prepare(p: BCProblem) -> _Model:
+    config = p.config
     config.check()
-    S = np.asarray(states, np.float32); A = np.asarray(actions, np.float32)
+    S = np.asarray(p.states, np.float32); A = np.asarray(p.actions, np.float32)
     if S.ndim != 2 or A.ndim != 2 or S.shape[0] != A.shape[0] or S.shape[0] == 0:
         raise UserError(f"BC needs states [N, n] and actions [N, m] with N > 0; got {S.shape} and {A.shape}")
     if not (np.isfinite(S).all() and np.isfinite(A).all()):
         raise UserError("BC data holds non-finite states or actions")
-    groups = np.arange(S.shape[0]) if groups is None else np.asarray(groups)
-    rng = np.random.default_rng(config.seed)
-    tr, va = _split(groups, config.val_fraction, rng)
+    groups = np.arange(S.shape[0]) if p.groups is None else np.asarray(p.groups)
+    tr, va = _split(groups, config.val_fraction, np.random.default_rng(config.seed))
+    # the initial weights are those of a policy built right after seeding, whatever else is trained
     torch.manual_seed(config.seed)
+    pol = BCPolicy(S.shape[1], A.shape[1], config.hidden, config.activation, p.u_max)
+    St, At = torch.from_numpy(S[tr]), torch.from_numpy(A[tr])
+    Sv, Av = torch.from_numpy(S[va]), torch.from_numpy(A[va])
+    # normalisation from the training part only; a constant input keeps std 1
+    pol.in_mean.copy_(St.mean(0)); pol.in_std.copy_(torch.where(St.std(0) > 1e-6, St.std(0), torch.ones(())))
+    pol.out_mean.copy_(At.mean(0)); pol.out_std.copy_(torch.where(At.std(0) > 1e-6, At.std(0), torch.ones(())))
+    return _Model(config, pol, St, (At - pol.out_mean) / pol.out_std, (St - pol.in_mean) / pol.in_std,
+                  (Sv - pol.in_mean) / pol.in_std, (Av - pol.out_mean) / pol.out_std, int(va.sum()))
+
+
+_BETA1, _BETA2, _EPS = 0.9, 0.999, 1e-8     # torch.optim.Adam's defaults
+_DRAW_CHUNK = 64                            # minibatches drawn ahead per model (same sequence as one by one)
+
+
+class _Tanh(torch.autograd.Function):
+    """tanh as 2 sigmoid(2x) - 1 (within 2e-7 of torch.tanh): torch's CPU tanh is ~10x slower than
+    its sigmoid (2.7 against 0.28 ns per element here) and was most of a small MLP's training time."""
+
+    @staticmethod
+    def forward(ctx, x):
+        y = torch.sigmoid(x * 2).mul_(2).sub_(1)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        (y,) = ctx.saved_tensors
+        return g * (1 - y * y)
+
+
+_TRAIN_ACTIVATIONS = {"tanh": _Tanh.apply, "relu": torch.relu, "elu": nn.functional.elu}
+
+
+def _linears(pol: BCPolicy) -> list[nn.Linear]:
+    return [x for x in pol.net if isinstance(x, nn.Linear)]
+
+
+class _Layout:
+    """The parameters of M same-shaped MLPs as one flat [M, P] tensor (one Adam update for all of
+    them), viewed as weights [M, in, out] and biases [M, 1, out]."""
+
+    def __init__(self, pol: BCPolicy):
+        self.shapes = [s for lin in _linears(pol) for s in ((lin.in_features, lin.out_features),
+                                                            (1, lin.out_features))]
+        self.sizes = [a * b for a, b in self.shapes]
+
+    def flatten(self, pol: BCPolicy) -> torch.Tensor:
+        return torch.cat([t.reshape(-1) for lin in _linears(pol) for t in (lin.weight.t(), lin.bias)])
+
+    def views(self, flat: torch.Tensor) -> list:
+        """[W1, b1, W2, b2, ...] of flat [M, P] (or of one model's [P], without the leading M)."""
+        out = torch.split(flat, self.sizes, dim=-1)
+        return [t.reshape(*flat.shape[:-1], *s) for t, s in zip(out, self.shapes)]
+
+    def load(self, pol: BCPolicy, flat: torch.Tensor) -> None:
+        v = self.views(flat)
+        with torch.no_grad():
+            for lin, W, b in zip(_linears(pol), v[0::2], v[1::2]):
+                lin.weight.copy_(W.t()); lin.bias.copy_(b.reshape(-1))
+
+
+def _mlp(x, params, act):
+    """x [M, B, in] (or [B, in] with one model's params) -> outputs."""
+    n = len(params) // 2
+    for i in range(n):
+        W, b = params[2 * i], params[2 * i + 1]
+        x = torch.baddbmm(b, x, W) if x.dim() == 3 else torch.addmm(b, x, W)
+        if i < n - 1:
+            x = act(x)
+    return x
+
+
+def _evaluate(m: _Model, step: int, flat_m: torch.Tensor, layout: _Layout, act) -> None:
+    """train_bc's periodic check: losses on the whole splits; the best validation loss's weights kept."""
+    params = layout.views(flat_m)
+    with torch.no_grad():
+        tl = float(((_mlp(m.Xt, params, act) - m.At_n) ** 2).mean())
+        vl = float(((_mlp(m.Xv, params, act) - m.Av_n) ** 2).mean()) if m.n_val else tl
+    m.history.append((step, tl, vl if m.n_val else None))
+    if vl < m.best:
+        m.best, m.best_step, m.best_params = vl, step, flat_m.clone()
+        m.loss_val = vl if m.n_val else None
+
+
+def _train_group(models: list[_Model], batch: int, on_step) -> None:
+    """Adam on M same-shaped MLPs at once, each with its own minibatches (own generator, own
+    training split), cosine lr over its own steps and weight decay. A model leaves the batch after
+    its last step, so its weights are never touched again."""
+    act = _TRAIN_ACTIVATIONS[models[0].config.activation]
+    layout = _Layout(models[0].policy)
+    with torch.no_grad():
+        flat = torch.stack([layout.flatten(m.policy) for m in models])
+    exp_avg, exp_avg_sq = torch.zeros_like(flat), torch.zeros_like(flat)
+    X = torch.cat([m.Xt for m in models]); Y = torch.cat([m.At_n for m in models])
+    sizes = [m.Xt.shape[0] for m in models]
+    offsets = torch.tensor(np.cumsum([0] + sizes[:-1]), dtype=torch.int64)
+    gens = [torch.Generator().manual_seed(m.config.seed) for m in models]
+
+    def per_model(key):
+        return np.array([float(getattr(m.config, key)) for m in models])
+
+    steps, lr0, lr1, wd = per_model("steps"), per_model("lr"), per_model("lr_final"), per_model("weight_decay")
+    eval_every = [m.config.eval_every for m in models]
+    alive = list(range(len(models)))       # the models of the rows of flat
+    wd_t = torch.from_numpy(wd.astype(np.float32)).view(-1, 1)
+    draws = torch.empty(0)
+    for step in range(1, int(steps.max()) + 1):
+        k = (step - 1) % _DRAW_CHUNK
+        if k == 0:
+            draws = torch.stack([torch.randint(0, sizes[j], (_DRAW_CHUNK, batch), generator=gens[j])
+                                 for j in alive]) + offsets[alive].view(-1, 1, 1)
+        idx = draws[:, k].reshape(-1)
+        xb = X.index_select(0, idx).view(len(alive), batch, -1)
+        yb = Y.index_select(0, idx).view(len(alive), batch, -1)
+        flat.requires_grad_(True)
+        loss = ((_mlp(xb, layout.views(flat), act) - yb) ** 2).mean((1, 2)).sum()  # each model its own gradient
+        (grad,) = torch.autograd.grad(loss, flat)
+        flat.requires_grad_(False)
+        a = np.asarray(alive)
+        # CosineAnnealingLR(T_max=steps, eta_min=lr_final): this step's lr is the one after step-1 steps
+        lr = lr1[a] + (lr0[a] - lr1[a]) * (1 + np.cos(math.pi * (step - 1) / steps[a])) / 2
+        step_size = torch.from_numpy((-lr / (1 - _BETA1 ** step)).astype(np.float32)).view(-1, 1)
+        with torch.no_grad():
+            # torch.optim.Adam's update, with weight_decay as an L2 term in the gradient
+            grad.addcmul_(flat, wd_t)
+            exp_avg.lerp_(grad, 1 - _BETA1)
+            exp_avg_sq.mul_(_BETA2).addcmul_(grad, grad, value=1 - _BETA2)
+            denom = exp_avg_sq.sqrt().div_((1 - _BETA2 ** step) ** 0.5).add_(_EPS)
+            flat.add_(step_size * exp_avg / denom)
+        for r, j in enumerate(alive):
+            if step % eval_every[j] == 0 or step == steps[j]:
+                _evaluate(models[j], step, flat[r], layout, act)
+        if on_step is not None:
+            on_step(1)
+        keep = [r for r, j in enumerate(alive) if steps[j] > step]
+        if len(keep) < len(alive):
+            if not keep:
+                break
+            sel = torch.tensor(keep)
+            flat, exp_avg, exp_avg_sq, draws, wd_t = flat[sel], exp_avg[sel], exp_avg_sq[sel], draws[sel], wd_t[sel]
+            alive = [alive[r] for r in keep]
+
+
+def train_bc_many(problems, on_step=None) -> list[tuple[BCPolicy, TrainReport]]:
+    """Fit one BCPolicy per BCProblem, batched: models of the same shape (inputs, outputs, hidden,
+    activation, minibatch size) train as one stacked model, each exactly as it would train alone
+    (its own split, normalisation, initial weights, minibatch sequence, cosine lr over its own
+    steps, Adam with its weight decay, best validation checkpoint). Returns [(policy, report)] in
+    the order of problems; a report's wall_s is the seconds of the whole call. on_step(done, total)
+    is called after each batched step (a step of a whole batch counts once). Torch threads: the
+    largest config.threads given (None: left as is)."""
+    problems = list(problems)
+    threads = max((p.config.threads for p in problems if p.config.threads), default=None)
     old_threads = torch.get_num_threads()
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    if threads:
+        torch.set_num_threads(threads)
     t0 = time.perf_counter()
     try:
-        pol = BCPolicy(S.shape[1], A.shape[1], config.hidden, config.activation, u_max)
-        St, At = torch.from_numpy(S[tr]), torch.from_numpy(A[tr])
-        Sv, Av = torch.from_numpy(S[va]), torch.from_numpy(A[va])
-        # normalisation from the training part only; a constant input keeps std 1
-        pol.in_mean.copy_(St.mean(0)); pol.in_std.copy_(torch.where(St.std(0) > 1e-6, St.std(0), torch.ones(())))
-        pol.out_mean.copy_(At.mean(0)); pol.out_std.copy_(torch.where(At.std(0) > 1e-6, At.std(0), torch.ones(())))
-        At_n = (At - pol.out_mean) / pol.out_std
-        Av_n = (Av - pol.out_mean) / pol.out_std
-        # foreach: one fused update over all parameters instead of a Python loop per tensor
-        opt = torch.optim.Adam(pol.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, config.steps, eta_min=config.lr_final)
-        gen = torch.Generator().manual_seed(config.seed)
-        n = St.shape[0]
-        best, best_step, best_state, history = math.inf, 0, None, []
-        loss_val = None
-        for step in range(1, config.steps + 1):
-            idx = torch.randint(0, n, (min(config.batch_size, n),), generator=gen)
-            loss = ((pol.normalised(St[idx]) - At_n[idx]) ** 2).mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step(); sched.step()
-            if step % config.eval_every == 0 or step == config.steps:
-                with torch.no_grad():
-                    tl = float(((pol.normalised(St) - At_n) ** 2).mean())
-                    vl = float(((pol.normalised(Sv) - Av_n) ** 2).mean()) if Sv.shape[0] else tl
-                history.append((step, tl, vl if Sv.shape[0] else None))
-                if vl < best:
-                    best, best_step = vl, step
-                    best_state = {k: v.clone() for k, v in pol.state_dict().items()}
-                    loss_val = vl if Sv.shape[0] else None
-        pol.load_state_dict(best_state)
-        with torch.no_grad():
-            tl = float(((pol.normalised(St) - At_n) ** 2).mean())
+        models = [_prepare(p) for p in problems]
+        groups = list(_groups(models).values())
+        total = sum(max(models[j].config.steps for j in g) for g in groups)
+        done = [0]
+
+        def tick(n: int) -> None:
+            done[0] += n
+            on_step(done[0], total)
+
+        for group in groups:
+            _train_group([models[j] for j in group], _batch(models[group[0]]), tick if on_step else None)
+        out = []
+        for m in models:
+            pol = m.policy
+            if m.best_params is not None:      # none when every check was NaN: the diverged weights stay
+                _Layout(pol).load(pol, m.best_params)
+            with torch.no_grad():
+                tl = float(((pol.normalised(m.St) - m.At_n) ** 2).mean())
+            pol.eval()
+            pol.config = m.config  # type: ignore[attr-defined]
+            out.append((pol, TrainReport(tl, m.loss_val, m.best_step, int(m.St.shape[0]), m.n_val, 0.0,
+                                         m.history)))
     finally:
         torch.set_num_threads(old_threads)
-    pol.eval()
-    rep = TrainReport(tl, loss_val, best_step, int(tr.sum()), int(va.sum()), time.perf_counter() - t0, history)
-    pol.config = config  # type: ignore[attr-defined]
-    return pol, rep
+    wall = time.perf_counter() - t0
+    for _, rep in out:
+        rep.wall_s = wall
+    return out
+
+
+def _batch(m: _Model) -> int:
+    return min(m.config.batch_size, int(m.Xt.shape[0]))
+
+
+def _groups(models: list[_Model]) -> dict:
+    groups: dict = {}
+    for j, m in enumerate(models):
+        key = (m.policy.n_in, m.policy.n_out, tuple(m.config.hidden), m.config.activation, _batch(m))
+        groups.setdefault(key, []).append(j)
+    return groups
+
+
+def train_bc(states, actions, config: BCConfig = BCConfig(), groups=None, u_max=None) -> tuple[BCPolicy, TrainReport]:
+    """Fit a BCPolicy to (states [N, n], actions [N, m]); groups [N] are episode ids
+    for the validation split (default: every sample its own group). train_bc_many of one problem."""
+    return train_bc_many([BCProblem(states, actions, config, groups, u_max)])[0]
 
 
 def save_policy(policy: BCPolicy, directory: str | Path, config: BCConfig | None = None,
