@@ -315,17 +315,20 @@ class TeleopApp:
                         self.link_lost = True
             else:
                 wait = landing.sleep_until_next(PERIOD_S)
-            landing.land(self.cf.commander, self._fresh_estimate, self._z_sp, period_s=PERIOD_S, wait=wait)
+            # A landing the loop was flying goes on where it is: the same descent, not a new one.
+            descent = self._descent if self.state == State.LANDING and self._descent is not None \
+                else landing.Descent(self._z_sp)
+            landing.land(self.cf.commander, self._fresh_estimate, descent, period_s=PERIOD_S, wait=wait)
         self._set_state(State.IDLE)
         self.cf.commander.send_stop_setpoint()
         self.cf.commander.send_notify_setpoint_stop()
 
     def _fresh_estimate(self) -> tuple[float, float] | None:
-        """(z m, vz m/s) of telemetry newer than the last step's, else None (blind)."""
+        """(z m, vz m/s) of a sample newer than the last step's, else None: the loop's own test
+        (`_step`), so a landing the loop began ends the same way here."""
         obs = self.tel.snapshot()
         ts = obs.get("timestamp_ms")
-        fresh = ts is not None and ts != self._last_ts if self.lockstep \
-            else self._telemetry_age_s() <= self.cfg.link_timeout_s
+        fresh = ts is not None and ts != self._last_ts
         self._last_ts = ts
         if not fresh:
             return None

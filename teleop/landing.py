@@ -12,8 +12,10 @@ after the goal at cruise speed must not coast into a wall. The height setpoint s
 down to FLARE_Z_M, then at FLARE_RATE_M_S on into the floor (FLOOR_TARGET_Z_M: the height hold
 approaches its setpoint exponentially, so the setpoint must pass the floor for the drone to arrive,
 at about the flare rate, well under TOUCHDOWN_MAX_M_S); the motors stop once the estimate has sat
-on the floor for SETTLE_S. Without telemetry (a lost downlink) the same setpoints are sent blind,
-on the clock, and the motors stop BLIND_LAG_S + SETTLE_S after the setpoint has passed the floor.
+on the floor for SETTLE_S. The setpoint is a function of the time since the landing began only
+(a missing sample changes nothing), so the descent takes the same time on any link; without
+telemetry (a lost downlink) the same setpoints are sent blind, and the motors stop BLIND_LAG_S +
+SETTLE_S after the setpoint has passed the floor.
 """
 from __future__ import annotations
 
@@ -60,53 +62,56 @@ MAX_LANDING_S = 2.0 / RATE_M_S + FLARE_Z_M / FLARE_RATE_M_S + BLIND_LAG_S + SETT
 class Descent:
     """One landing, stepped once per control period: `step(z_est, vz_est, dt)` -> (z setpoint m, done).
 
-    The profile is anchored at the estimated height whenever an estimate arrives after none (the
-    first step, or the end of a blind spell), so a profile that ran on while the drone held its
-    height (the firmware levels out and holds without setpoints) never commands a plunge.
+    The setpoint is `descent_z(z0_m, t)` of the time t since the landing began, whatever the
+    telemetry does: over a radio one step in ten or more has no new sample, and a profile that
+    restarted from the estimate after each of them crawled down at a few cm/s and ran out of
+    time in the air. Fresh estimates only end the landing early: once the profile is on the floor
+    and the samples have read the drone on the floor (below LANDED_Z_M, |vz| below LANDED_VZ_M_S)
+    for SETTLE_S, no sample in between reading it airborne. Without such samples the motors stop
+    on the clock, BLIND_LAG_S + SETTLE_S after both the profile reached the floor and the last
+    sample read the drone airborne (a drone that held its height through a link lost both ways is
+    seen catching up, and is waited for); MAX_LANDING_S bounds it all.
     """
 
     z0_m: float
-    t_s: float = 0.0
-    floor_s: float = 0.0         # how long the estimate has sat on the floor
-    blind_s: float = 0.0         # how long the profile has been on the floor without telemetry
-    total_s: float = 0.0         # since the landing began (never re-anchored)
-    _seen: bool = False          # the last step had an estimate
+    t_s: float = 0.0                    # since the landing began
+    down_since_s: float | None = None   # t of the first of the latest run of samples on the floor
+    airborne_s: float = -math.inf       # t of the latest sample that read the drone in the air
+
+    def __post_init__(self):
+        self.z0_m = max(0.0, self.z0_m) if math.isfinite(self.z0_m) else 0.0
+        self.floor_at_s = max(0.0, self.z0_m - FLARE_Z_M) / RATE_M_S + min(self.z0_m, FLARE_Z_M) / FLARE_RATE_M_S
 
     def step(self, z_est_m: float | None, vz_est_m_s: float | None, dt_s: float) -> tuple[float, bool]:
-        fresh = z_est_m is not None and vz_est_m_s is not None and math.isfinite(z_est_m) \
-            and math.isfinite(vz_est_m_s)
-        if fresh and not self._seen:
-            self.z0_m, self.t_s, self.blind_s = max(z_est_m, 0.0), 0.0, 0.0
-        self._seen = fresh
         self.t_s += dt_s
-        self.total_s += dt_s
-        z_sp = descent_z(self.z0_m, self.t_s)
-        if z_sp <= 0.0:
-            if fresh:
-                down = z_est_m < LANDED_Z_M and abs(vz_est_m_s) < LANDED_VZ_M_S
-                self.floor_s = self.floor_s + dt_s if down else 0.0
+        if z_est_m is not None and vz_est_m_s is not None and math.isfinite(z_est_m) \
+                and math.isfinite(vz_est_m_s):
+            if z_est_m < LANDED_Z_M and abs(vz_est_m_s) < LANDED_VZ_M_S:
+                if self.down_since_s is None:
+                    self.down_since_s = self.t_s
             else:
-                self.blind_s += dt_s
-        done = (self.floor_s >= SETTLE_S or self.blind_s >= BLIND_LAG_S + SETTLE_S
-                or self.total_s >= MAX_LANDING_S)
-        return z_sp, done
+                self.down_since_s, self.airborne_s = None, self.t_s
+        settled = self.down_since_s is not None \
+            and self.t_s - max(self.down_since_s, self.floor_at_s) >= SETTLE_S
+        on_clock = self.t_s - max(self.floor_at_s, self.airborne_s) >= BLIND_LAG_S + SETTLE_S
+        return descent_z(self.z0_m, self.t_s), settled or on_clock or self.t_s >= MAX_LANDING_S
 
 
-def land(commander, read_estimate, z0_m: float, *, period_s: float, wait) -> float:
-    """Fly the descent from setpoint z0_m to the floor, then stop the motors; returns its duration (s).
+def land(commander, read_estimate, descent: Descent, *, period_s: float, wait) -> float:
+    """Fly `descent` (a new one, or the one the loop was flying) to its end, then stop the motors;
+    returns the landing's duration (s).
 
-    commander: cflib's Commander. read_estimate() -> (z m, vz m/s) of fresh telemetry, or None
-    when none came (the descent then goes on blind). wait(): block until the next period (real
-    time) or the next telemetry sample (lockstep), at most one link timeout. Never raises from a
-    failing read: a landing must finish.
+    commander: cflib's Commander. read_estimate() -> (z m, vz m/s) of a sample newer than the last
+    step's, or None when none came. wait(): block until the next period (real time) or the next
+    telemetry sample (lockstep), at most one link timeout. Never raises from a failing read: a
+    landing must finish.
     """
-    descent = Descent(z0_m)
     done = False
     while not done:
         try:
             est = read_estimate()
-        except Exception:  # noqa: BLE001 - telemetry trouble: land blind
-            log.exception("telemetry unreadable while landing: descending blind")
+        except Exception:  # noqa: BLE001 - telemetry trouble: the profile goes on, on the clock
+            log.exception("telemetry unreadable while landing: descending on the clock")
             est = None
         z_est, vz_est = est if est is not None else (None, None)
         z_sp, done = descent.step(z_est, vz_est, period_s)

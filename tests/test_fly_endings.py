@@ -71,17 +71,30 @@ def test_descent_profile_reaches_the_floor_at_the_flare_rate():
     assert landing.descent_z(0.5, 0.5 + 1.0) == pytest.approx(0.3 - landing.FLARE_RATE_M_S)
     assert landing.descent_z(0.5, 100.0) == landing.FLOOR_TARGET_Z_M < 0       # aims into the floor
     assert landing.descent_z(float("nan"), 0.0) == 0.0
-    # A blind descent finishes in bounded time; a re-anchored one starts again from the estimate.
+    # A blind descent ends on the clock, BLIND_LAG_S + SETTLE_S after the profile reached the floor.
     d = landing.Descent(0.5)
     steps = 0
     while not d.step(None, None, 0.01)[1]:
         steps += 1
+    assert steps * 0.01 == pytest.approx(d.floor_at_s + landing.BLIND_LAG_S + landing.SETTLE_S, abs=0.015)
     assert steps * 0.01 <= landing.MAX_LANDING_S
+    # The setpoint is a function of the time since the landing began: missing samples between
+    # fresh ones (a radio's) change nothing.
+    d, clean = landing.Descent(0.5), landing.Descent(0.5)
+    for k in range(200):
+        est = (0.5 - 0.002 * k, -0.2) if k % 3 else (None, None)
+        assert d.step(*est, 0.01) == clean.step(0.5 - 0.002 * k, -0.2, 0.01)
+    # A drone seen in the air (it held its height through a link lost both ways) is waited for
+    # past the clock's end, and the motors stop once it has sat on the floor for SETTLE_S.
     d = landing.Descent(0.5)
-    for _ in range(300):
-        d.step(None, None, 0.01)                     # blind: the profile ran to the floor
-    z, _ = d.step(0.45, 0.0, 0.01)                   # telemetry is back, the drone still at 0.45 m
-    assert z == pytest.approx(0.45 - 0.01 * landing.RATE_M_S)
+    for _ in range(600):                             # 6 s, the clock's end long past
+        z, done = d.step(0.3, 0.0, 0.01)
+        assert not done
+    assert z == landing.FLOOR_TARGET_Z_M
+    t_down, k = d.t_s + 0.01, 0
+    while not d.step(*((0.01, 0.0) if k % 2 == 0 else (None, None)), 0.01)[1]:
+        k += 1                                       # on the floor, every other sample missing
+    assert d.t_s - t_down == pytest.approx(landing.SETTLE_S, abs=0.015)
 
 
 @pytest.mark.parametrize("fault", ["pilot", "journal"])
