@@ -17,6 +17,7 @@ forward, positive roll = towards -y), the dataset's ``action`` column.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -26,6 +27,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -201,40 +203,46 @@ def split_episodes(n_episodes: int, val_frac: float, seed: int) -> tuple[list[in
 
 
 class _Progress:
-    """A progress bar on stderr, advanced by a global optimizer step hook (train_bc has no callback)."""
+    """A progress bar on stderr, advanced by train_bc_many's on_step(done, total) (batched steps)."""
 
-    def __init__(self, total: int, stream=sys.stderr, width: int = 28):
-        self.total, self.stream, self.width = total, stream, width
-        self.n, self.t0, self.handle, self._shown = 0, time.monotonic(), None, -1
+    def __init__(self, stream=sys.stderr, width: int = 28):
+        self.stream, self.width = stream, width
+        self.t0, self._shown = time.monotonic(), -1
 
     def __enter__(self):
-        if self.stream is not None:
-            from torch.optim.optimizer import register_optimizer_step_post_hook
-
-            self.handle = register_optimizer_step_post_hook(self._hook)
         return self
 
-    def _hook(self, *_):
-        self.n += 1
-        pct = int(100 * self.n / self.total)
+    def __call__(self, n: int, total: int) -> None:
+        pct = int(100 * n / total)
         if pct != self._shown:
             self._shown = pct
-            done = int(self.width * self.n / self.total)
+            done = int(self.width * n / total)
             self.stream.write(f"\rtraining [{'#' * done}{'.' * (self.width - done)}] {pct:3d}% "
-                              f"step {self.n}/{self.total} {time.monotonic() - self.t0:.0f}s ")
+                              f"step {n}/{total} {time.monotonic() - self.t0:.0f}s ")
             self.stream.flush()
 
     def __exit__(self, *exc):
-        if self.handle is not None:
-            self.handle.remove()
+        if self._shown >= 0:
             self.stream.write("\n")
             self.stream.flush()
 
 
-def fit(demos: Demonstrations, cfg: TrainConfig, progress=sys.stderr) -> tuple[PolicyMLP, dict]:
-    """Behaviour cloning on the demonstrations with train_bc (issue 3's loop: normalisation from the
-    training split, validation split by episode, seeded, best validation checkpoint kept)."""
-    from crazy_safegil.train.bc import BCConfig, train_bc
+@dataclass
+class _Fit:
+    """One policy to fit: its inputs, labels, split and the BC problem train_bc_many solves."""
+    demos: Demonstrations
+    cfg: TrainConfig
+    x_all: np.ndarray
+    y_all: np.ndarray
+    train_ep: list
+    val_ep: list
+    tr: np.ndarray
+    steps: int
+    problem: object
+
+
+def _fit_problem(demos: Demonstrations, cfg: TrainConfig) -> _Fit:
+    from crazy_safegil.train.bc import BCConfig, BCProblem
 
     if not cfg.hidden or any(int(h) < 1 for h in cfg.hidden):
         raise TrainError(f"--hidden must list positive widths, got {cfg.hidden}")
@@ -252,23 +260,24 @@ def fit(demos: Demonstrations, cfg: TrainConfig, progress=sys.stderr) -> tuple[P
                    batch_size=cfg.batch_size, lr=cfg.lr, lr_final=cfg.lr * 0.03, weight_decay=cfg.weight_decay,
                    val_fraction=cfg.val_frac, eval_every=max(1, int(steps) // 50), seed=cfg.seed,
                    threads=cfg.threads)
-    with _Progress(int(steps), progress):
-        try:
-            bc_policy, rep = train_bc(x_all, y_all, bcc, groups=demos.episode)
-        except UserError as exc:
-            raise TrainError(str(exc)) from None
+    return _Fit(demos, cfg, x_all, y_all, train_ep, val_ep, tr, int(steps),
+                BCProblem(x_all, y_all, bcc, groups=demos.episode))
+
+
+def _fit_result(f: _Fit, bc_policy, rep, n_models: int) -> tuple[PolicyMLP, dict]:
+    cfg, demos, x_all, y_all, tr = f.cfg, f.demos, f.x_all, f.y_all, f.tr
     if not math.isfinite(rep.train_loss):
         raise TrainError("training diverged (the loss is not finite); lower --lr")
-    model = PolicyMLP(len(idx), cfg.hidden, 2, cfg.activation)
+    model = PolicyMLP(len(cfg.features), cfg.hidden, 2, cfg.activation)
     model.bc.load_state_dict(bc_policy.state_dict())
     xt = x_all[tr]
     lo, hi = xt.min(0), xt.max(0)
     span = np.maximum(hi - lo, 1e-3)
     in_lo, in_hi = lo - cfg.input_margin * span, hi + cfg.input_margin * span
-    for j, f in enumerate(cfg.features):
-        if f in TOF_NAMES or f == "seen_m":            # distances (m): never below 0 nor beyond the range
+    for j, feat in enumerate(cfg.features):
+        if feat in TOF_NAMES or feat == "seen_m":        # distances (m): never below 0 nor beyond the range
             in_lo[j], in_hi[j] = max(0.0, in_lo[j]), min(TOF_MAX_M, in_hi[j])
-        elif f in ("seen_ux", "seen_uy"):              # components of a unit vector
+        elif feat in ("seen_ux", "seen_uy"):           # components of a unit vector
             in_lo[j], in_hi[j] = max(-1.0, in_lo[j]), min(1.0, in_hi[j])
     with torch.no_grad():
         model.in_lo.copy_(torch.from_numpy(in_lo.astype(np.float32)))
@@ -280,15 +289,39 @@ def fit(demos: Demonstrations, cfg: TrainConfig, progress=sys.stderr) -> tuple[P
                 return None
             p = model(torch.from_numpy(x_all[mask])).numpy()
             return [float(v) for v in np.sqrt(((p - y_all[mask]) ** 2).mean(0))]
-        va = np.isin(demos.episode, val_ep)
+        va = np.isin(demos.episode, f.val_ep)
         final = {"train_rmse_deg": rmse(tr), "val_rmse_deg": rmse(va)}
     hist = {"step": [h[0] for h in rep.history], "train_mse_norm": [h[1] for h in rep.history],
-            "val_mse_norm": [h[2] for h in rep.history], "best_step": rep.best_step, "steps": int(steps),
-            "train_episodes": train_ep, "val_episodes": val_ep, "train_frames": rep.n_train,
-            "val_frames": rep.n_val, "seconds": rep.wall_s, **final}
+            "val_mse_norm": [h[2] for h in rep.history], "best_step": rep.best_step, "steps": f.steps,
+            "train_episodes": f.train_ep, "val_episodes": f.val_ep, "train_frames": rep.n_train,
+            "val_frames": rep.n_val, "seconds": rep.wall_s, "batch_models": n_models, **final}
     if rep.n_train != int(tr.sum()):
         raise TrainError("internal: the episode split disagrees with train_bc's; please report this")
     return model, hist
+
+
+def fit_many(demos: list[Demonstrations], cfgs: list[TrainConfig],
+             progress=sys.stderr) -> list[tuple[PolicyMLP, dict]]:
+    """fit of each (demos[i], cfgs[i]), all trained in one bc.train_bc_many call (models of the same
+    shape as one batched model; each the policy it would be alone). A history's "seconds" are the
+    whole call's, shared by its "batch_models" policies."""
+    from crazy_safegil.train.bc import train_bc_many
+
+    if len(demos) != len(cfgs):
+        raise TrainError(f"fit_many needs one config per demonstration set, got {len(demos)} and {len(cfgs)}")
+    fits = [_fit_problem(d, c) for d, c in zip(demos, cfgs)]
+    with _Progress(progress) if progress is not None else contextlib.nullcontext() as bar:
+        try:
+            trained = train_bc_many([f.problem for f in fits], on_step=bar)
+        except UserError as exc:
+            raise TrainError(str(exc)) from None
+    return [_fit_result(f, pol, rep, len(fits)) for f, (pol, rep) in zip(fits, trained)]
+
+
+def fit(demos: Demonstrations, cfg: TrainConfig, progress=sys.stderr) -> tuple[PolicyMLP, dict]:
+    """Behaviour cloning on the demonstrations with train_bc (issue 3's loop: normalisation from the
+    training split, validation split by episode, seeded, best validation checkpoint kept)."""
+    return fit_many([demos], [cfg], progress)[0]
 
 
 # ---------------------------------------------------------------------- run directories
@@ -325,9 +358,43 @@ def _is_run(d: Path) -> bool:
         return False
 
 
+class TrainJob(NamedTuple):
+    """One run of train_runs: its datasets, RUN_DIR, config and the episodes taken per dataset."""
+    dirs: list
+    out_dir: str | Path
+    cfg: TrainConfig
+    max_episodes: int | None = None
+
+
 def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress=sys.stderr,
-              max_episodes: int | None = None) -> dict:
+              max_episodes: int | None = None, plot: bool = True) -> dict:
     """Train and write RUN_DIR (model.pt state dict, config.json, curves.png) atomically."""
+    return train_runs([TrainJob(dirs, out_dir, cfg, max_episodes)], overwrite, progress, plot)[0]
+
+
+def train_runs(jobs, overwrite: bool = False, progress=sys.stderr, plot: bool = True) -> list[dict]:
+    """train_run of each job (a TrainJob, or a (dirs, out_dir, cfg, max_episodes) tuple), with all
+    the policies trained at once by fit_many; each RUN_DIR is what train_run alone writes. Every
+    RUN_DIR is checked before any training, and jobs on the same data load it once. plot=False
+    writes no curves.png (plotting takes longer than training a small policy in a batch);
+    config.json's "curves" names the file or is null. Returns the configs in the order of jobs."""
+    jobs = [TrainJob(*j) for j in jobs]
+    outs = [_check_out(j.dirs, j.out_dir, overwrite) for j in jobs]
+    if len({Path(out).resolve() for out in outs}) < len(outs):
+        raise TrainError("two training jobs write the same RUN_DIR; give each its own")
+    loaded: dict = {}
+    demos = []
+    for j in jobs:
+        key = (tuple(str(Path(d).resolve()) for d in j.dirs), j.cfg.include_crashed, j.max_episodes)
+        if key not in loaded:
+            loaded[key] = load_demonstrations(j.dirs, j.cfg.include_crashed, j.max_episodes)
+        demos.append(loaded[key])
+    fitted = fit_many(demos, [j.cfg for j in jobs], progress)
+    return [_write_run(j.dirs, out, j.cfg, d, model, hist, plot)
+            for j, out, d, (model, hist) in zip(jobs, outs, demos, fitted)]
+
+
+def _check_out(dirs, out_dir, overwrite: bool) -> Path:
     out = Path(out_dir)
     for d in dirs:
         a, b = Path(d).resolve(), out.resolve()
@@ -337,8 +404,11 @@ def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress
         raise TrainError(f"{out} exists and is not empty; choose another --out or pass --overwrite")
     # --overwrite replaces a training run, never anything else that sits at --out.
     check_replaceable(out, _is_run, "training run")
-    demos = load_demonstrations(dirs, cfg.include_crashed, max_episodes)
-    model, hist = fit(demos, cfg, progress)
+    return out
+
+
+def _write_run(dirs, out: Path, cfg: TrainConfig, demos: Demonstrations, model: PolicyMLP, hist: dict,
+               plot: bool) -> dict:
     config = {
         "format": "crazy_safegil.policy/1",
         "model": {"class": "PolicyMLP", "n_in": len(cfg.features), "hidden": list(cfg.hidden), "n_out": 2,
@@ -351,6 +421,7 @@ def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress
         "data": {"datasets": [str(d) for d in dirs], "episodes": demos.episodes, "dropped": demos.dropped,
                  "frames": int(len(demos.raw))},
         "history": hist,
+        "curves": CURVES_FILE if plot else None,
         "torch": torch.__version__,
     }
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -359,7 +430,8 @@ def train_run(dirs, out_dir, cfg: TrainConfig, overwrite: bool = False, progress
         torch.save(model.state_dict(), tmp / MODEL_FILE)
         config["model_sha256"] = hashlib.sha256((tmp / MODEL_FILE).read_bytes()).hexdigest()
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2, allow_nan=False) + "\n")
-        plot_curves(hist, tmp / CURVES_FILE)
+        if plot:
+            plot_curves(hist, tmp / CURVES_FILE)
         publish_dir(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
