@@ -20,6 +20,7 @@ import numpy as np
 
 from crazy_safegil.course.geometry import CODE_NAMES
 from crazy_safegil.course.scene import Scene
+from crazy_safegil.export.onboard import PolicyAppGroup
 from crazy_safegil.sim.batch import CONTROL_DT_S, BatchSim
 from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp, run_app
 from crazy_safegil.sim.sensors import SensorNoise
@@ -73,7 +74,13 @@ def fly_batch(app: OnboardApp, scene: Scene, trials: int, seed_base: int = 0, ma
 class SideBySide(OnboardApp):
     """Apps side by side in one batch made of copies of n drones: app p answers for widths[p]
     consecutive copies (default one each). An app that leaves control to the radio flies level
-    hover at hover_z_m. (An app of width > 1 may itself be a SideBySide, e.g. under one filter.)"""
+    hover at hover_z_m. (An app of width > 1 may itself be a SideBySide, e.g. under one filter.)
+
+    The plain OnboardPolicyApps among the apps step together with one C call per step
+    (onboard.PolicyAppGroup; each gets what it would alone), the others one by one;
+    `one_call = False` (on the class or an instance) steps every app by itself, as before."""
+
+    one_call = True
 
     def __init__(self, apps: list, n: int, hover_z_m: float, widths: list[int] | None = None):
         self.apps, self.n, self.hover_z_m = list(apps), int(n), float(hover_z_m)
@@ -83,8 +90,51 @@ class SideBySide(OnboardApp):
         # An app whose flights have all ended is not asked again (fly_batch_many sets this; what
         # its drones do afterwards changes no result).
         self.active = [True] * len(self.apps)
+        self._group = None          # (PolicyAppGroup, its apps' indices), made at the first grouped step
 
     def step(self, inputs: AppInputs) -> AppCommand:
+        total = self.copy_slices[-1].stop * self.n if self.apps else 0
+        if not self.one_call or np.shape(inputs.state)[0] != total:
+            return self._step_each(inputs)
+        if self._group is None:
+            self._group = self._make_group(total)
+        group, grouped = self._group
+        roll, pitch, z, valid = np.empty(total), np.empty(total), np.empty(total), np.empty(total, bool)
+        answered = group.step(inputs, [self.active[i] for i in grouped], roll, pitch, z, valid) if grouped else []
+        for i, ok in zip(grouped, answered):
+            if not ok:                         # not asked, or control left to the radio: level hover
+                self._put(i, AppCommand(0.0, 0.0, self.hover_z_m, True), roll, pitch, z, valid)
+        in_group = set(grouped)
+        for i, (app, cs, active) in enumerate(zip(self.apps, self.copy_slices, self.active)):
+            if i in in_group:
+                continue
+            sl = slice(cs.start * self.n, cs.stop * self.n)
+            out = app.step(AppInputs(inputs.t_s, inputs.state[sl], inputs.tof_mm[sl])) if active else None
+            if out is None:
+                out = AppCommand(0.0, 0.0, self.hover_z_m, True)
+            elif not isinstance(out, AppCommand):
+                out = AppCommand(*out)
+            self._put(i, out, roll, pitch, z, valid)
+        return AppCommand(roll, pitch, z, valid)
+
+    def _make_group(self, total: int):
+        grouped, seen = [], set()
+        for i, app in enumerate(self.apps):
+            if PolicyAppGroup.plain(app) and id(app.policy) not in seen:    # one CPolicy, one set of memories
+                seen.add(id(app.policy))
+                grouped.append(i)
+        if not grouped:
+            return None, []
+        cs = [self.copy_slices[i] for i in grouped]
+        return PolicyAppGroup([self.apps[i] for i in grouped], [c.start * self.n for c in cs],
+                              [(c.stop - c.start) * self.n for c in cs], total), grouped
+
+    def _put(self, i: int, out: AppCommand, roll, pitch, z, valid) -> None:
+        sl = slice(self.copy_slices[i].start * self.n, self.copy_slices[i].stop * self.n)
+        roll[sl], pitch[sl], z[sl] = (np.asarray(v, np.float64) for v in out[:3])
+        valid[sl] = np.asarray(out[3], bool)
+
+    def _step_each(self, inputs: AppInputs) -> AppCommand:
         parts = []
         for app, cs, active in zip(self.apps, self.copy_slices, self.active):
             sl, width = slice(cs.start * self.n, cs.stop * self.n), (cs.stop - cs.start) * self.n

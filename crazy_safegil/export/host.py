@@ -1,6 +1,11 @@
 """The generated policy C on the host: compiled with `cc -std=c99 -Wall -Wextra -Werror` into a shared
-library (plus a small batch shim, crazy_safegil.cbuild) and called through ctypes. The same policy.c
-and policy_weights.c go into the firmware, so the simulator flies the very code the drone runs.
+library (plus a small batch shim, crazy_safegil.cbuild, whose cache builds policy.c once for every
+run of an architecture) and called through ctypes. The same policy.c and policy_weights.c go into
+the firmware, so the simulator flies the very code the drone runs.
+
+`CPolicy` is one policy's library; `PolicySet` steps many of them (each its own drones) with one
+ctypes call per control step, through a tiny dispatcher library that calls each library's
+policy_command_batch: the batched evaluation of many policies on one course.
 """
 from __future__ import annotations
 
@@ -107,6 +112,8 @@ class CPolicy:
         self.lib.policy_memory_reset_batch.argtypes = [ctypes.c_int, u8p]
         self.lib.policy_memory_reset_batch.restype = None
         self._memory_bytes = int(self.lib.policy_memory_bytes())
+        # for PolicySet's dispatcher: the batch entry point as a plain C function pointer
+        self.command_batch_ptr = ctypes.cast(self.lib.policy_command_batch, ctypes.c_void_p).value
         self.memory, self._n = None, 0  # the ToF memory of each drone (policy_memory_t), set by reset()
 
     def reset(self, n: int) -> None:
@@ -145,3 +152,113 @@ class CPolicy:
         outs = np.empty((n, self.n_out), np.float32)
         self.lib.policy_command_batch(n, s, t, float(max_angle_deg), self.memory, cmd, valid, outs)
         return cmd[:, 0], cmd[:, 1], valid.astype(bool), outs
+
+
+DISPATCH_C = r"""#include <stdint.h>
+
+typedef void (*policy_command_batch_fn)(int n, const float *state_log, const uint16_t *tof_mm, float max_angle_deg,
+                                        void *mem, float *cmd, int32_t *valid, float *outputs);
+
+void policy_set_command(int n_policies, const policy_command_batch_fn *fns, const int32_t *rows,
+                        const int32_t *counts, const float *max_angle_deg, void *const *mems,
+                        const float *state_log, const uint16_t *tof_mm, int n_state, int n_tof, float *cmd,
+                        int32_t *valid, float *outputs, int n_out);
+
+/* Policy p steps counts[p] drones from row rows[p] of the batch (counts[p] = 0: not asked). */
+void policy_set_command(int n_policies, const policy_command_batch_fn *fns, const int32_t *rows,
+                        const int32_t *counts, const float *max_angle_deg, void *const *mems,
+                        const float *state_log, const uint16_t *tof_mm, int n_state, int n_tof, float *cmd,
+                        int32_t *valid, float *outputs, int n_out)
+{
+    int p;
+    for (p = 0; p < n_policies; ++p) {
+        const int r = rows[p];
+        if (counts[p] > 0) {
+            fns[p](counts[p], state_log + r * n_state, tof_mm + r * n_tof, max_angle_deg[p], mems[p], cmd + 2 * r,
+                   valid + r, outputs + r * n_out);
+        }
+    }
+}
+"""
+
+_dispatch_libs: dict = {}
+
+
+def _dispatcher(cc: str | None):
+    """The dispatcher library, loaded once per process and compiler (it holds no state)."""
+    if cc not in _dispatch_libs:
+        lib = load_shared(None, (), DISPATCH_C, "policyset", ExportError, "this is a bug, please report it", cc)
+        vp, i = ctypes.c_void_p, ctypes.c_int
+        lib.policy_set_command.argtypes = [i, vp, vp, vp, vp, vp, vp, vp, i, i, vp, vp, vp, i]
+        lib.policy_set_command.restype = None
+        _dispatch_libs[cc] = lib
+    return _dispatch_libs[cc]
+
+
+class PolicySet:
+    """Many C policies stepped together: policy p answers for counts[p] drones from row rows[p] of
+    one batch of n_rows drones (rows of no policy are left alone), all with one C call per step.
+    Each drone gets bit for bit what `policies[p].command` gives it alone: the same library
+    function on the same float32 inputs, and each policy's own ToF memories (`CPolicy.memory`,
+    started empty on the first call or after its `forget()`, as `CPolicy.command` does)."""
+
+    def __init__(self, policies: list[CPolicy], rows, counts, n_rows: int, cc: str | None = None):
+        self.policies = list(policies)
+        if len({id(p) for p in self.policies}) != len(self.policies):
+            raise ValueError("a CPolicy may appear once in a PolicySet (each holds its drones' memories)")
+        self.rows = np.asarray(rows, np.int32).reshape(-1)
+        self.counts = np.asarray(counts, np.int32).reshape(-1)
+        self.rows.flags.writeable = self.counts.flags.writeable = False     # the C reads them by address
+        if not (len(self.rows) == len(self.counts) == len(self.policies)):
+            raise ValueError(f"{len(self.policies)} policies, {len(self.rows)} rows, {len(self.counts)} counts")
+        self.n_rows = int(n_rows)
+        if (self.counts < 0).any() or (self.rows < 0).any() or (self.rows + self.counts > self.n_rows).any():
+            raise ValueError(f"policy rows outside a batch of {self.n_rows} drones")
+        outs = {p.n_out for p in self.policies}
+        if len(outs) > 1:
+            raise ValueError(f"the policies of a PolicySet must have one output width, got {sorted(outs)}")
+        self.n_out = outs.pop() if outs else 2
+        self._lib = _dispatcher(cc)
+        self._fns = np.array([p.command_batch_ptr for p in self.policies], np.uintp)
+        self._mems = np.zeros(len(self.policies), np.uintp)
+        self._mem_of: list = [None] * len(self.policies)       # the arrays behind _mems (kept alive)
+        self._asked = np.empty(len(self.policies), np.int32)
+        self._angles = np.empty(len(self.policies), np.float32)
+        # preallocated: the inputs as the C reads them, and its answers
+        self.state = np.zeros((self.n_rows, STATE_DIM), np.float32)
+        self.tof = np.zeros((self.n_rows, TOF_ZONES), np.uint16)
+        self.cmd = np.zeros((self.n_rows, 2), np.float32)
+        self.valid = np.zeros(self.n_rows, np.int32)
+        self.outputs = np.zeros((self.n_rows, self.n_out), np.float32)
+        # the call's arguments but the memories' pointers, fixed: the buffers above never move
+        self._args = (len(self.policies), self._fns.ctypes.data, self.rows.ctypes.data, self._asked.ctypes.data,
+                      self._angles.ctypes.data, self._mems.ctypes.data, self.state.ctypes.data,
+                      self.tof.ctypes.data, STATE_DIM, TOF_ZONES, self.cmd.ctypes.data, self.valid.ctypes.data,
+                      self.outputs.ctypes.data, self.n_out)
+
+    def _memories(self, asked) -> None:
+        for i, (p, n) in enumerate(zip(self.policies, self.counts)):
+            if asked[i] and (p.memory is None or p._n != n):
+                p.reset(int(n))
+            if p.memory is not self._mem_of[i]:
+                self._mem_of[i] = p.memory
+                self._mems[i] = 0 if p.memory is None else p.memory.ctypes.data
+
+    def command(self, state_log, tof_mm, max_angle_deg, asked=None):
+        """One 10 ms step: state_log [n_rows, 9] (firmware log convention) and tof_mm [n_rows, 8] of
+        the whole batch; max_angle_deg a float or one per policy; asked [P] bool (default all):
+        the policies that step (the others' memories stay as they are and their rows' answers are
+        unspecified). -> (cmd [n_rows, 2] float32 roll_deg, wire_pitch_deg; valid [n_rows] int32;
+        outputs [n_rows, n_out] float32), the set's own buffers: overwritten by the next call."""
+        s, t = np.asarray(state_log), np.asarray(tof_mm)
+        if s.shape != (self.n_rows, STATE_DIM) or t.shape != (self.n_rows, TOF_ZONES):
+            raise ValueError(f"expected state_log [{self.n_rows}, {STATE_DIM}] and tof_mm [{self.n_rows}, "
+                             f"{TOF_ZONES}], got {s.shape} and {t.shape}")
+        np.copyto(self.state, s, casting="unsafe")      # the float32 rounding CPolicy.command's astype does
+        np.copyto(self.tof, t if t.dtype == np.uint16 else np.clip(t, 0, 65535), casting="unsafe")
+        asked = np.ones(len(self.policies), bool) if asked is None else np.asarray(asked, bool)
+        np.multiply(self.counts, asked, out=self._asked, casting="unsafe")
+        self._angles[:] = max_angle_deg
+        self._memories(asked)
+        self._lib.policy_set_command(*self._args)
+        return self.cmd, self.valid, self.outputs

@@ -7,6 +7,10 @@ hover at the set height, as on the app. The same object flies one simulated Firm
 (`Firmware.set_app`, sim://, UDP) and the N drones of the batched evaluation
 (`evaluate.fly_batch`), both through the simulator's one onboard-app loop.
 
+`PolicyAppGroup` steps many OnboardPolicyApps side by side in one batch with one C call per step
+(host.PolicySet), each app's drones getting bit for bit what the app alone gives them: how the
+batched evaluation (evaluate.SideBySide) flies many exported policies on one course.
+
 `TorchPolicyApp` is the trained torch model behind the same interface (the numpy mirror of
 policy_features), so the two can be compared trial by trial.
 """
@@ -22,7 +26,7 @@ from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.course.frames import STATE_DIM
 from crazy_safegil.dataset.observation import raw_from_log, source_index
 from crazy_safegil.dataset.tofmemory import ToFMemory
-from crazy_safegil.export.host import CPolicy
+from crazy_safegil.export.host import CPolicy, PolicySet
 from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp
 
 DEFAULT_MAX_ANGLE_DEG = 15.0
@@ -50,6 +54,72 @@ class OnboardPolicyApp(OnboardApp):
         self.steps += 1
         self.fallbacks += valid.size - int(np.count_nonzero(valid))
         return AppCommand(roll.astype(np.float64), wire_pitch.astype(np.float64), self.z_m, valid)
+
+
+class PolicyAppGroup:
+    """OnboardPolicyApps side by side: apps[k] answers for counts[k] drones from row rows[k] of a
+    batch of n_rows drones, all of them with one C call per step (host.PolicySet). `step` does for
+    each app what its own `step` would (the same commands, ToF memories, steps and fallbacks
+    counted; a disabled app forgets its memories and leaves its drones to the radio) and writes
+    the answers into the caller's arrays. Apps must be plain OnboardPolicyApps (`plain`), each
+    with its own CPolicy."""
+
+    def __init__(self, apps: list[OnboardPolicyApp], rows, counts, n_rows: int):
+        if not all(self.plain(a) for a in apps):
+            raise TypeError("PolicyAppGroup takes OnboardPolicyApp instances (not subclasses)")
+        self.apps = list(apps)
+        self.rows, self.counts = np.asarray(rows, np.int64), np.asarray(counts, np.int64)
+        self.set = PolicySet([a.policy for a in self.apps], self.rows, self.counts, n_rows)
+        self.n_rows = int(n_rows)
+        self._asked_key = None
+        self._z_key = None
+        self._z_rows = np.zeros(self.n_rows)
+        self._mask = np.zeros(self.n_rows, bool)
+        self._bad = np.zeros(self.n_rows + 1, np.int64)
+
+    @staticmethod
+    def plain(app) -> bool:
+        """An app whose step is OnboardPolicyApp's own (a subclass may step otherwise)."""
+        return type(app) is OnboardPolicyApp
+
+    def step(self, inputs: AppInputs, asked, roll_deg, wire_pitch_deg, z_m, valid) -> list[bool]:
+        """One step of the apps with asked[k] true, on the whole batch's inputs: their drones' rows
+        of the [n_rows] arrays roll_deg, wire_pitch_deg, z_m (float64) and valid (bool) are set;
+        other rows are left alone. Returns, per app, whether it answered (False: not asked, or
+        disabled: control left to the radio)."""
+        answered = [bool(k) and a.enabled for k, a in zip(asked, self.apps)]
+        for k, a in enumerate(self.apps):
+            if asked[k] and not a.enabled:
+                a.step(inputs)                      # forgets its memories, answers None
+        if not any(answered):
+            return answered
+        key = tuple(answered)
+        if key != self._asked_key:                  # the drones answered for: changes only as flights end
+            self._asked_key = key
+            self._mask[:] = False
+            for k, on in enumerate(answered):
+                if on:
+                    self._mask[self.rows[k]:self.rows[k] + self.counts[k]] = True
+            self._all = bool(self._mask.all())
+        zs = [a.z_m for a in self.apps]
+        if zs != self._z_key:
+            self._z_key = zs
+            self._z_rows[:] = 0.0
+            for k, z in enumerate(zs):
+                self._z_rows[self.rows[k]:self.rows[k] + self.counts[k]] = z
+        cmd, ok, _ = self.set.command(inputs.state, inputs.tof_mm, [a.max_angle_deg for a in self.apps], answered)
+        m = slice(None) if self._all else self._mask
+        roll_deg[m] = cmd[m, 0]
+        wire_pitch_deg[m] = cmd[m, 1]
+        z_m[m] = self._z_rows[m]
+        valid[m] = ok[m] != 0
+        np.cumsum(ok == 0, out=self._bad[1:])
+        fallbacks = self._bad[self.rows + self.counts] - self._bad[self.rows]
+        for k, a in enumerate(self.apps):
+            if answered[k]:
+                a.steps += 1
+                a.fallbacks += int(fallbacks[k])
+        return answered
 
 
 def attach(fw, c_dir, z_m: float | None = None, max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG) -> OnboardPolicyApp:
