@@ -79,8 +79,8 @@ class PrivilegedPolicyApp(TorchPolicyApp):
 def demonstrations(method: str, cfg: DemoConfig, cache: Path, progress: stages.Progress, privileged: bool):
     """The demo's training data of one method (its largest demonstration count), as training sees it."""
     guided = method == "safegil"
-    dirs = [stages.collect(s, guided, stages.guidance_for(s, cfg, cache, progress), cfg, cache, progress)
-            for s in TRAIN_SCENES]
+    dirs = [stages.collect(s, cfg.dmax if guided else 0.0, cfg.pilot_seed_base,
+                           stages.guidance_for(s, cfg, cache, progress), cfg, cache, progress) for s in TRAIN_SCENES]
     demos = load_demonstrations([str(d) for d in dirs], max_episodes=max(cfg.demos))
     if privileged:
         scenes = {s: load_scene(s) for s in TRAIN_SCENES}

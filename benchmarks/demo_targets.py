@@ -1,94 +1,76 @@
-"""The demo's results against issue 13's targets, with the intervals that decide them.
+"""The demo's results against issue 31's targets, with the pooled intervals that decide them.
 
-Reads the results.json that `safegil demo --out DIR` writes and, at the table's demonstration
-count (the largest), prints per method and course the collision rate [95 % t-interval over the
-training seeds, clipped to [0, 100] %] and the goal rate, then the four targets:
+Reads the results.json that `safegil demo --out DIR` writes and recomputes, from its runs, the
+tables pooled over pilots at the table's demonstration count (crazy_safegil.demo.pooled: the mean
+over pilots of each pilot's mean over seeds, a nested bootstrap over pilots then seeds), then the
+targets:
 
+- on the unseen courses, SAFE-GIL's pooled collision rate is at most half of BC's, and the upper
+  end of the ratio's interval is below 1;
 - SAFE-GIL collides at most 10 % on every course;
-- on the unseen courses, SAFE-GIL's mean collision rate is at most 1/3 of BC's: the ratio of the
-  means over seeds, with a bootstrap interval (the seeds of each method resampled apart, seeded);
-- SAFE-GIL's goal rate is at least BC's minus 10 points on every course;
+- SAFE-GIL's goal rate is within 10 points of BC's on every course;
 - BC + filter collides at most 5 % on every course.
 
-Why a script: with 10 seeds the unseen ratio at the defaults reads anywhere in [0.14, 1.7], so it
-takes more seeds to decide it (`safegil demo --seeds 100 --demos 8`, about 16 min on 2 cores).
-
-    .venv/bin/python benchmarks/demo_targets.py out/demo/results.json [--draws 10000]
+    .venv/bin/python benchmarks/demo_targets.py out/demo/results.json
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from types import SimpleNamespace
 
-import numpy as np
-
-from crazy_safegil.demo.config import EVAL_SCENES, UNSEEN
-from crazy_safegil.study.stats import mean_ci
+from crazy_safegil.demo import pooled
+from crazy_safegil.demo.config import EVAL_SCENES
 
 METHODS = ("bc", "safegil", "bc+filter")
 
 
-def per_seed(runs: list[dict], demos: int, key: str = "collision_rate") -> dict:
-    """method -> course -> [rate per seed, in seed order]."""
-    out: dict = {}
-    for r in runs:
-        if r["demos"] == demos:
-            out.setdefault(r["method"], {}).setdefault(r["course"], {})[r["seed"]] = r[key]
-    return {m: {c: [v[s] for s in sorted(v)] for c, v in cs.items()} for m, cs in out.items()}
+def targets(summary: dict) -> list[tuple[str, bool]]:
+    """(text, holds) of each target, from pooled.summary."""
+    col, goal = summary["table"]["collision_rate"], summary["table"]["goal_rate"]
+    r = summary["reading"]["unseen_ratio"]
+    sg_max = max(col["safegil"][c]["mean"] for c in EVAL_SCENES)
+    gap = max(goal["bc"][c]["mean"] - goal["safegil"][c]["mean"] for c in EVAL_SCENES)
+    filt = max(col["bc+filter"][c]["mean"] for c in EVAL_SCENES)
+    return [
+        (f"SAFE-GIL <= 1/2 of BC on the unseen courses, interval below 1: {100 * r['numerator']:.1f} vs "
+         f"{100 * r['denominator']:.1f} %, ratio {r['mean']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}]",
+         bool(r["mean"] <= 0.5 and r["hi"] < 1)),
+        (f"SAFE-GIL <= 10 % on every course: highest {100 * sg_max:.1f} %", sg_max <= 0.10),
+        (f"SAFE-GIL goal rate within 10 points of BC's: largest shortfall {100 * gap:.1f} points", gap <= 0.10),
+        (f"BC + filter <= 5 %: highest {100 * filt:.1f} %", filt <= 0.05),
+    ]
 
 
-def ratio_interval(a, b, draws: int, seed: int = 0) -> tuple[float, float, float]:
-    """mean(a) / mean(b) and its 95 % bootstrap interval, a and b resampled apart."""
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    rng = np.random.default_rng(seed)
-    boot = []
-    for _ in range(draws):
-        j, i = rng.integers(0, len(b), len(b)), rng.integers(0, len(a), len(a))
-        boot.append(a[i].mean() / max(b[j].mean(), 1e-12))
-    lo, hi = np.percentile(boot, [2.5, 97.5])
-    return float(a.mean() / max(b.mean(), 1e-12)), float(lo), float(hi)
-
-
-def _pct(values) -> str:
-    m, lo, hi = mean_ci(values)
-    return f"{100 * m:.1f} [{100 * max(lo, 0.0):.1f}, {100 * min(hi, 1.0):.1f}]"
+def _cell(c: dict) -> str:
+    return f"{100 * c['mean']:.1f} [{100 * max(c['lo'], 0.0):.1f}, {100 * min(c['hi'], 1.0):.1f}]"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", help="results.json of `safegil demo`")
-    ap.add_argument("--draws", type=int, default=10_000, help="bootstrap draws for the ratio")
     args = ap.parse_args(argv)
     try:
-        runs = json.loads(open(args.results).read())["runs"]
-        demos = max(r["demos"] for r in runs)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        print(f"error: {args.results} is not a demo results.json ({exc}); run `safegil demo` first", file=sys.stderr)
+        body = json.loads(open(args.results).read())
+        runs, c = body["runs"], body["config"]
+        cfg = SimpleNamespace(table_demos=c["table_demos"], demos=tuple(c["demos"]), dmax=c["dmax"],
+                              dmax_sweep=tuple(c.get("dmax_sweep") or ()))
+        summary = pooled.summary(runs, cfg)
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        print(f"error: {args.results} is not a demo results.json with pilots ({exc!r}); run `safegil demo` first",
+              file=sys.stderr)
         return 2
-    col, goal = per_seed(runs, demos), per_seed(runs, demos, "goal_rate")
-    seeds = len(col["safegil"][EVAL_SCENES[0]])
-    print(f"{args.results}: {demos} demonstrations per training scene, {seeds} seeds")
-    print("method     " + "".join(f"{c:>24s}" for c in EVAL_SCENES))
+    n_pilots, n_seeds = len(summary["pilots"]), len({r["seed"] for r in runs})
+    print(f"{args.results}: {cfg.table_demos} demonstrations per training scene, {n_pilots} pilots x {n_seeds} seeds")
+    print("method     " + "".join(f"{x:>22s}" for x in EVAL_SCENES))
     for m in METHODS:
-        print(f"{m:10s} " + "".join(f"{_pct(col[m][c]):>24s}" for c in EVAL_SCENES) + "  collisions %")
-        print(f"{'':10s} " + "".join(f"{100 * np.mean(goal[m][c]):>24.1f}" for c in EVAL_SCENES) + "  goal %")
-
-    def unseen(m):
-        return np.mean([col[m][c] for c in UNSEEN], axis=0)
-
-    r, lo, hi = ratio_interval(unseen("safegil"), unseen("bc"), args.draws)
-    sg_max = max(np.mean(col["safegil"][c]) for c in EVAL_SCENES)
-    gap = max(np.mean(goal["bc"][c]) - np.mean(goal["safegil"][c]) for c in EVAL_SCENES)
-    filt = max(np.mean(col["bc+filter"][c]) for c in EVAL_SCENES)
-    checks = [
-        (f"SAFE-GIL <= 10 % on every course: highest {100 * sg_max:.1f} %", sg_max <= 0.10),
-        (f"SAFE-GIL <= 1/3 of BC on the unseen courses: {100 * unseen('safegil').mean():.1f} vs "
-         f"{100 * unseen('bc').mean():.1f} %, ratio {r:.2f} [{lo:.2f}, {hi:.2f}]", r <= 1 / 3),
-        (f"SAFE-GIL goal rate >= BC's - 10 points: largest gap {100 * gap:.1f} points", gap <= 0.10),
-        (f"BC + filter <= 5 %: highest {100 * filt:.1f} %", filt <= 0.05),
-    ]
-    for text, ok in checks:
+        for metric, unit in (("collision_rate", "collisions %"), ("goal_rate", "goal %")):
+            cells = summary["table"][metric][m]
+            name = m if metric == "collision_rate" else ""
+            print(f"{name:10s} " + "".join(f"{_cell(cells[x]):>22s}" for x in EVAL_SCENES) + f"  {unit}")
+    print(summary["reading"]["sentence"])
+    for text, ok in targets(summary):
         print(f"{'holds' if ok else 'FAILS'}: {text}")
     return 0
 

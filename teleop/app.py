@@ -537,8 +537,12 @@ class TeleopApp:
             self._pending_open = False
             self._open_episode()
         if self.state == State.FLYING and self._ep is not None:
-            if geometry.in_goal_at(obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"]),
-                                   self.cfg.scene):
+            # The goal is the pilot's stop in the box (course.geometry: held, not flown through).
+            stopped = geometry.stopped_in_goal(
+                obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"]),
+                obs.get("sim.vx", obs["stateEstimate.vx"]), obs.get("sim.vy", obs["stateEstimate.vy"]), self.cfg.scene)
+            self._ep["goal_held_s"] = geometry.goal_held_s(self._ep.get("goal_held_s", 0.0), stopped, PERIOD_S)
+            if geometry.reached_goal(self._ep["goal_held_s"]):
                 self._close_episode("goal")
                 self._begin_landing("goal")
             elif self._ep["frames"] * PERIOD_S >= self.cfg.episode_timeout_s:

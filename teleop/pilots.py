@@ -189,12 +189,14 @@ class ScriptedPilotDevice:
         return PilotFrame(Sticks(roll_deg=roll, pitch_deg=pitch), label_deg=intent)
 
 
-def make_pilot(kind: str, scene: Scene, seed: int, mapping: Mapping | None, wait_for_pad_s: float = 2.0):
-    """The device for `--pilot`; a gamepad that does not show up is one clear error."""
+def make_pilot(kind: str, scene: Scene, seed: int, mapping: Mapping | None, wait_for_pad_s: float = 2.0,
+               style: PilotStyle = PilotStyle()):
+    """The device for `--pilot`; a gamepad that does not show up is one clear error. `style`: the
+    scripted pilot's (PilotStyle.drawn(seed) for one of the demo's population)."""
     import time
 
     if kind == "scripted":
-        return ScriptedPilotDevice(scene, seed)
+        return ScriptedPilotDevice(scene, seed, style)
     if kind == "keyboard":
         return KeyboardPilot(mapping or Mapping())
     if kind == "gamepad":

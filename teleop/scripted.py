@@ -47,6 +47,41 @@ class PilotStyle:
     reaction_s: float = 0.15
     stick_noise_deg: float = 0.8
     noise_tau_s: float = 0.5
+    # Stopping in the goal box (the goal is a stop there: course.geometry.reached_goal): the pilot
+    # slows for the goal box's middle at this deceleration, then holds it (desired speed
+    # hold_gain_per_s x distance), as a person flies in and brakes.
+    brake_m_s2: float = 0.6
+    hold_gain_per_s: float = 1.0
+
+    @staticmethod
+    def drawn(seed: int) -> "PilotStyle":
+        """One pilot of the population the demo samples (docs/teleop.md, "Scripted pilots"): each
+        seed gives a pilot of its own reaction delay, stick noise, aggressiveness (cruise speed,
+        stick gain, braking) and route preference (berth kept from surfaces, how far ahead it
+        looks). The ranges span what separates a cautious from a brisk practised pilot; the
+        draw uses its own stream of the seed, apart from the stick noise the seed also drives."""
+        u = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5717E])).random(len(PILOT_RANGES))
+        drawn = {name: round(float(lo + (hi - lo) * v), 4) for (name, (lo, hi)), v in zip(PILOT_RANGES.items(), u)}
+        # People adapt their gain to their delay (McRuer's crossover model): a slow pilot leans
+        # gently. Without the cap, gain x delay above ~3.5 deg s / (m/s) kept a pilot circling the
+        # goal box for the whole episode.
+        drawn["gain_deg_per_m_s"] = round(min(drawn["gain_deg_per_m_s"], MAX_GAIN_X_DELAY / drawn["reaction_s"]), 4)
+        return PilotStyle(**drawn)
+
+
+MAX_GAIN_X_DELAY = 3.0     # deg s / (m/s): the largest stick gain x reaction delay of a drawn pilot
+
+# What varies between the demo's pilots (PilotStyle.drawn), uniform within each range; the rest
+# of PilotStyle is shared. Simple visual reaction times of people are about 0.15-0.3 s.
+PILOT_RANGES = {
+    "reaction_s": (0.12, 0.30),             # s
+    "stick_noise_deg": (0.4, 1.6),          # deg, the slowly varying stick error
+    "cruise_m_s": (0.5, 0.9),               # m/s: aggressiveness
+    "gain_deg_per_m_s": (10.0, 18.0),       # deg of lean per m/s of velocity error: aggressiveness
+    "brake_m_s2": (0.4, 0.8),               # m/s^2 when stopping in the goal box
+    "preferred_clearance_m": (0.25, 0.45),  # m: route preference, the berth it keeps
+    "lookahead_m": (0.3, 0.6),              # m: route preference, how much it cuts corners
+}
 
 
 def goal_core(scene: Scene, inset_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -86,6 +121,7 @@ class CostToGo:
         self.cost = cost_to_go(goal, blocked, penalty)
         self._next = self._descent_moves()
         self._tables: dict[int, np.ndarray] = {}
+        self._goal_cells = array("b", (self.cost == 0).ravel().astype(np.int8).tobytes())
         self._lookups: dict[int, array] = {}
 
     def cell(self, xy) -> tuple[int, int]:
@@ -93,6 +129,11 @@ class CostToGo:
         i = min(max(int(round((float(xy[0]) - self._lo[0]) / self.res)), 0), self.shape[0] - 1)
         j = min(max(int(round((float(xy[1]) - self._lo[1]) / self.res)), 0), self.shape[1] - 1)
         return i, j
+
+    def at_goal(self, xy) -> bool:
+        """True in the cells where the route ends (the goal box's core)."""
+        i, j = self.cell(xy)
+        return bool(self._goal_cells[i * self.shape[1] + j])
 
     def carrot(self, xy, distance_m: float) -> np.ndarray:
         """The point `distance_m` down the route from xy (steepest descent on the cost)."""
@@ -172,10 +213,14 @@ class ScriptedPilot:
         # libm's hypot, as np.hypot computes it (math.hypot is CPython's own, which need not round
         # the same): abs() of a complex calls hypot() for finite parts, without numpy's per-call cost.
         dist = abs(complex(dx, dy))
-        if dist < 1e-6:
-            dx, dy = self._goal[0] - x, self._goal[1] - y
-            dist = abs(complex(dx, dy)) + 1e-6
-        return dx / dist * self.style.cruise_m_s, dy / dist * self.style.cruise_m_s
+        gx, gy = self._goal[0] - x, self._goal[1] - y
+        to_goal = abs(complex(gx, gy))
+        if dist < 1e-6 or self.route.at_goal((x, y)):     # the route has ended: to the box's middle
+            dx, dy, dist = gx, gy, to_goal + 1e-6
+        # Slow down for the stop in the goal box's middle, then hold it.
+        s = self.style
+        speed = min(s.cruise_m_s, math.sqrt(2.0 * s.brake_m_s2 * to_goal), s.hold_gain_per_s * to_goal)
+        return dx / dist * speed, dy / dist * speed
 
     def intent(self, x: float, y: float, vx: float, vy: float) -> tuple[float, float]:
         """pi*(x): the (roll_deg, pitch_deg) the pilot means at this state, without its reaction

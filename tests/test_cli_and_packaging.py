@@ -67,41 +67,44 @@ def test_demo_runs_end_to_end_at_a_tiny_size(tmp_path):
         assert (out / name).is_file(), name
     assert list(cache.glob("collect/*/rerun/collection.rrd"))
     assert list(cache.glob("export/*/policy.c"))
-    # The tables printed and reported are the results, one rate per seed, from flights actually flown.
-    cfg = DemoConfig.tiny()
-    res = DemoResult(**{k: v for k, v in json.loads((out / "results.json").read_text()).items()
-                        if k in DemoResult.__dataclass_fields__})
-    assert set(res.table) == set(res.goal) == {"BC", "SAFE-GIL", "BC + filter"}
-    for label in res.table:
-        assert set(res.table[label]) == set(EVAL_SCENES)
-        for scene in EVAL_SCENES:
-            coll, goal = res.table[label][scene], res.goal[label][scene]
-            assert len(coll) == len(goal) == cfg.seeds
-            # rates of cfg.trials flights each; a flight collides or reaches the goal, not both
-            assert all(round(r * cfg.trials) == r * cfg.trials for r in coll + goal)
-            assert all(0 <= c + g <= 1 for c, g in zip(coll, goal))
-    # One run entry per method, course, demonstration count and seed, with the keys; the
-    # table's rates are those of the entries at the largest demonstration count.
+    # The tables printed and reported are the results, pooled over pilots from flights actually flown.
+    from crazy_safegil.demo import pooled
     from crazy_safegil.demo.config import RUN_KEYS, UNSEEN
 
+    cfg = DemoConfig.tiny()
     body = json.loads((out / "results.json").read_text())
+    res = DemoResult(**{k: v for k, v in body.items() if k in DemoResult.__dataclass_fields__})
     runs = body["runs"]
+    # One run entry per pilot, method, course, demonstration count and seed, with the keys.
     assert runs and all(tuple(r) == RUN_KEYS for r in runs)
-    kmax = max(cfg.demos)
-    for label, method in (("BC", "bc"), ("SAFE-GIL", "safegil"), ("BC + filter", "bc+filter")):
+    pilots = cfg.pilot_seeds()
+    assert sorted({r["pilot"] for r in runs}) == pilots == [p["pilot"] for p in body["pilots"]] and len(pilots) >= 2
+    k = cfg.table_demos
+    for method in ("bc", "safegil", "bc+filter"):
         for scene in EVAL_SCENES:
-            mine = sorted((r for r in runs if r["method"] == method and r["course"] == scene and r["demos"] == kmax),
-                          key=lambda r: r["seed"])
-            assert [r["seed"] for r in mine] == list(range(cfg.seeds))
-            assert [r["collision_rate"] for r in mine] == res.table[label][scene]
-            assert all(r["trials"] == cfg.trials and abs(r["collision_rate"] + r["goal_rate"] + r["timeout_rate"] - 1)
-                       < 1e-9 for r in mine)
-    smaller = {(r["method"], r["course"], r["demos"]) for r in runs if r["demos"] < kmax}
-    assert smaller == {(m, c, k) for m in ("bc", "safegil") for c in UNSEEN for k in cfg.demos if k < kmax}
+            for p in pilots:
+                mine = sorted((r for r in runs if r["method"] == method and r["course"] == scene and r["demos"] == k
+                               and r["pilot"] == p), key=lambda r: r["seed"])
+                assert [r["seed"] for r in mine] == list(range(cfg.seeds))
+                assert all(r["trials"] == cfg.trials and abs(r["collision_rate"] + r["goal_rate"] + r["timeout_rate"]
+                                                             - 1) < 1e-9 for r in mine)
+                assert all(round(r["collision_rate"] * cfg.trials) == r["collision_rate"] * cfg.trials for r in mine)
+            # the per-pilot rows add up to the pooled cell
+            c = body["pooled"]["table"]["collision_rate"][method][scene]
+            assert c["mean"] == pytest.approx(np.mean(c["per_pilot"]))
+            assert c["per_pilot"] == pytest.approx(
+                [np.mean([r["collision_rate"] for r in runs if r["method"] == method and r["course"] == scene
+                          and r["demos"] == k and r["pilot"] == p]) for p in pilots])
+            assert c["mean"] == pytest.approx(pooled.pooled_mean(pooled.rate_array(runs, method, scene, k)))
+    smaller = {(r["method"], r["course"], r["demos"]) for r in runs if r["demos"] != k}
+    assert smaller == {(m, c, kk) for m in ("bc", "safegil") for c in UNSEEN for kk in cfg.demos if kk != k}
+    sentence = body["pooled"]["reading"]["sentence"]
+    assert sentence in proc.stdout and sentence in (out / "report.md").read_text()
     assert body["config"]["eval_seed_base"] == cfg.eval_seed_base and set(body["diagnostics"]) == {"bc", "safegil"}
     assert (out / "value_slices.png").is_file()
-    assert table_markdown(res) in proc.stdout and table_markdown(res, "goal") in proc.stdout
+    assert table_markdown(res) in proc.stdout and table_markdown(res, "goal_rate") in proc.stdout
     assert table_markdown(res) in (out / "report.md").read_text()
+    assert "--tiny" in (out / "report.md").read_text() and "mean nothing" in (out / "report.md").read_text()
     evals = [json.loads(p.read_text()) for p in cache.glob("eval/*.json")]
     assert evals and all(e["trials"] == cfg.trials and len(e["outcome"]) == cfg.trials for e in evals)
     # Every policy is fitted to all its demonstrations: none is held out for validation.
@@ -112,8 +115,9 @@ def test_demo_runs_end_to_end_at_a_tiny_size(tmp_path):
         frames = store.read_frames(d)
         dist, dbar = store.column(frames, "guidance.d"), store.column(frames, "guidance.dbar")
         assert len(store.read_episodes(d)) == max(cfg.demos)
+        assert {f"-p{p}-" in d.name for p in pilots} >= {True}
         assert np.isfinite(store.column(frames, "guidance.value")).all()
-        if "-safegil-" in d.name:
+        if "-safegil" in d.name:
             assert np.abs(dist).max() > 0 and dbar.max() <= cfg.dmax + 1e-6
             assert (np.abs(dist) <= dbar[:, None] * 25.0 + 1e-4).all()
         else:

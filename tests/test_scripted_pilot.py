@@ -82,8 +82,48 @@ def test_desired_velocity_is_the_numpy_reference():
         c = pilot.route.carrot((x, y), pilot.style.lookahead_m)
         dx, dy = c[0] - x, c[1] - y
         dist = np.hypot(dx, dy)
-        if dist < 1e-6:
-            dx, dy = scene.goal_center_m[0] - x, scene.goal_center_m[1] - y
-            dist = np.hypot(dx, dy) + 1e-6
-        ref = (float(dx / dist * pilot.style.cruise_m_s), float(dy / dist * pilot.style.cruise_m_s))
+        gx, gy = scene.goal_center_m[0] - x, scene.goal_center_m[1] - y
+        to_goal = np.hypot(gx, gy)
+        if dist < 1e-6 or pilot.route.cost[pilot.route.cell((x, y))] == 0:
+            dx, dy, dist = gx, gy, to_goal + 1e-6
+        s = pilot.style
+        speed = min(s.cruise_m_s, np.sqrt(2 * s.brake_m_s2 * to_goal), s.hold_gain_per_s * to_goal)
+        ref = (float(dx / dist * speed), float(dy / dist * speed))
         assert pilot.desired_velocity(x, y) == ref, (x, y)
+
+
+def test_the_pilots_of_the_population_differ_within_their_stated_ranges():
+    from crazy_safegil.teleop.scripted import PILOT_RANGES
+
+    styles = [PilotStyle.drawn(seed) for seed in range(0, 20_000, 1000)]
+    assert PilotStyle.drawn(3000) == styles[3]                     # a seed is one pilot
+    for name, (lo, hi) in PILOT_RANGES.items():
+        v = np.array([getattr(st, name) for st in styles])
+        assert (lo <= v).all() and (v <= hi).all(), name
+        assert v.max() - v.min() > 0.5 * (hi - lo), name           # the draws span the range
+    assert len({st.reaction_s for st in styles}) == len(styles)
+
+
+def test_a_scripted_demonstration_ends_stopped_inside_the_goal_box(tmp_path):
+    # The goal is a stop in the box (course.geometry.reached_goal): the pilot brakes there, and the
+    # episode ends once it has held inside at walking pace; the recorded last half second shows it.
+    from crazy_safegil.course.frames import VX, VY, X, Y
+    from crazy_safegil.course.geometry import GOAL_HOLD_S, GOAL_STOP_M_S, in_goal_at
+    from crazy_safegil.dataset import store
+    from crazy_safegil.teleop.app import FlyConfig
+    from crazy_safegil.teleop.pilots import make_pilot
+    from crazy_safegil.teleop.session import fly
+
+    scene = load_scene("w11")
+    style = PilotStyle.drawn(4000)           # a brisk one: cruise 0.64 m/s, the slowest reaction
+    out = tmp_path / "ds"
+    session = fly("sim://w11?seed=3&lockstep=1&id=goal-stop", FlyConfig(scene=scene, dmax=0.0, episodes=1, seed=3),
+                  make_pilot("scripted", scene, 3, None, style=style), out, forget_sim=True)
+    assert [e.outcome for e in session.episodes] == ["goal"]
+    st = store.column(store.read_frames(out), "observation.state")
+    last = st[-int(GOAL_HOLD_S / 0.01):]
+    assert in_goal_at(last[:, X], last[:, Y], scene).all()
+    speed = np.hypot(last[:, VX], last[:, VY])        # the flow-deck estimate (the ending uses the truth)
+    assert np.median(speed) <= GOAL_STOP_M_S and speed.max() <= GOAL_STOP_M_S + 0.1
+    # it flew in at speed first: the box was not reached by creeping
+    assert np.hypot(st[:, VX], st[:, VY]).max() > 0.5

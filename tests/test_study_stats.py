@@ -66,16 +66,22 @@ def test_summary_by_base_and_paired():
     assert p["a_lower"] == 6 and p["diff_lo"] <= -0.3 <= p["diff_hi"]
 
 
-def test_demo_table_gives_the_interval_over_seeds_clipped_to_rates():
-    from crazy_safegil.demo.config import EVAL_SCENES, DemoResult
+def test_demo_table_gives_the_pooled_cell_its_interval_clipped_to_rates_and_a_row_per_pilot():
+    from crazy_safegil.demo import pooled
+    from crazy_safegil.demo.config import EVAL_SCENES, DemoConfig, DemoResult
     from crazy_safegil.demo.report import table_markdown
 
-    # per-seed rates 0.1, 0.2, 0.3: mean 0.2, sd (ddof 1) 0.1, t(0.975, 2) = 4.303 -> [-0.048, 0.448]
-    res = DemoResult(config={"trials": 40}, table={"BC": {s: [0.1, 0.2, 0.3] for s in EVAL_SCENES},
-                                                   "SAFE-GIL": {s: [0.5] for s in EVAL_SCENES}})
+    # pilot 0's seeds collide 0.1, 0.2, 0.3 (mean 0.2), pilot 7's 0.6 each: pooled 0.4
+    runs = [{"pilot": p, "method": m, "course": c, "demos": 5, "seed": s, "dmax": 0.3 if m == "safegil" else 0.0,
+             "trials": 40, "collision_rate": (0.1 * (s + 1) if p == 0 else 0.6), "goal_rate": 0.0,
+             "timeout_rate": 0.0, "time_to_goal_s": None}
+            for p in (0, 7) for m in ("bc", "safegil") for c in EVAL_SCENES for s in range(3)]
+    res = DemoResult(config={}, pooled=pooled.summary(runs, DemoConfig(demos=(5,), pilots=2, seeds=3)))
     rows = table_markdown(res).splitlines()
-    assert rows[2].count("20 % [0, 45], seeds ± 8") == len(EVAL_SCENES)
-    assert rows[3].count("| 50 %") == len(EVAL_SCENES)         # one seed: no interval to give
+    assert rows[2].startswith("| **BC** | pooled | **40 %** [")
+    assert rows[3].count("| 20 %") == len(EVAL_SCENES) and rows[4].count("| 60 %") == len(EVAL_SCENES)
+    lo = res.pooled["table"]["collision_rate"]["bc"]["w11"]["lo"]
+    assert 0.1 <= lo < 0.4          # resampled means stay within the runs' rates
 
 
 def test_study_table_clips_a_rates_interval_to_what_a_rate_can_be():

@@ -131,6 +131,36 @@ def in_goal(xy, scene: Scene) -> np.ndarray:
     return in_goal_at(xy[:, 0], xy[:, 1], scene)
 
 
+# The goal is reached by stopping in the goal box: inside it at no more than GOAL_STOP_M_S for
+# GOAL_HOLD_S without a break. A pilot flies in and brakes there; a flight that crosses the box
+# (and meets the far wall behind it) has not reached it, however slowly it crossed. A hovering
+# drone's speed noise is a few cm/s; the pilots cruise at 0.5-0.9 m/s.
+GOAL_STOP_M_S = 0.2
+GOAL_HOLD_S = 0.5
+
+
+def stopped_in_goal(x, y, vx, vy, scene: Scene):
+    """True where the drone is inside the goal box (in_goal_at) at a horizontal speed of at most
+    GOAL_STOP_M_S (m, m/s; arrays elementwise, or floats for one drone)."""
+    slow = vx * vx + vy * vy <= GOAL_STOP_M_S ** 2
+    return in_goal_at(x, y, scene) & slow
+
+
+def goal_held_s(held_s, stopped, dt_s: float):
+    """The time (s) each drone has now been stopped in the goal box without a break: held_s + dt_s
+    where `stopped` (stopped_in_goal), else 0 (arrays, or floats for one drone). The goal is reached
+    once that is GOAL_HOLD_S (reached_goal)."""
+    if isinstance(stopped, np.ndarray):
+        return np.where(stopped, held_s + dt_s, 0.0)
+    return held_s + dt_s if stopped else 0.0
+
+
+def reached_goal(held_s):
+    """True where a drone has been stopped in the goal box for GOAL_HOLD_S (1 us tolerance: held_s
+    is a sum of 10 ms periods)."""
+    return held_s >= GOAL_HOLD_S - 1e-6
+
+
 def in_goal_at(x, y, scene: Scene):
     """in_goal of x and y given apart: arrays (elementwise), or floats for one point (a bool, without
     numpy's per-call cost: the teleop loop asks every step)."""

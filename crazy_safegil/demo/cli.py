@@ -5,12 +5,9 @@ import argparse
 import os
 import time
 from dataclasses import replace
-from pathlib import Path
-
-import numpy as np
 
 from crazy_safegil import validate
-from crazy_safegil.demo.config import UNSEEN, DemoConfig
+from crazy_safegil.demo.config import DemoConfig
 from crazy_safegil.errors import UserError
 
 
@@ -20,20 +17,27 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "training, export to C, on-board evaluation on seen and unseen courses, and a "
                                    "report. Stages are cached in --cache.")
     p.add_argument("--full", action="store_true", help="the paper-sized study (longer)")
-    p.add_argument("--tiny", action="store_true", help="a seconds-long run (tests)")
+    p.add_argument("--tiny", action="store_true", help="a smoke test of the pipeline (about a minute; its numbers "
+                                                       "mean nothing)")
     p.add_argument("--out", default="out/demo", help="report folder (default out/demo)")
     p.add_argument("--cache", default="cache/demo", help="stage cache (default cache/demo)")
     p.add_argument("--trials", type=validate.arg_int(1, 10_000), default=None, help="evaluation flights per cell")
     p.add_argument("--seeds", type=validate.arg_int(1, 1000), default=None, help="policy training seeds")
     p.add_argument("--demos", default=None, metavar="K1,K2,...",
-                   help="demonstrations per training scene for the learning curve (default 2,4,8); the largest "
-                        "is collected and gives the tables")
+                   help="demonstrations per training scene for the learning curve (default 1,2,3,5,8); the largest "
+                        "is collected")
+    p.add_argument("--table-demos", type=int, default=None, metavar="K",
+                   help="the demonstration count of the tables (default 5, the paper's Table III; one of --demos)")
+    p.add_argument("--pilots", type=int, default=None, metavar="K",
+                   help="scripted pilots, each with its own style and demonstrations (default 5); the tables pool "
+                        "over them")
     p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=None,
                    help="SAFE-GIL's dmax (fraction of 25 deg; default 0.3)")
     p.add_argument("--eval-seed-base", type=validate.arg_seed(), default=None, metavar="N",
                    help="first seed of the evaluation starts (default 10000); another base flies starts never seen")
     p.add_argument("--pilot-seed-base", type=validate.arg_seed(), default=None, metavar="N",
-                   help="seed of the scripted pilot's demonstrations (default 0)")
+                   help="seed of the first scripted pilot (default 0); pilot p has seed N + 1000 p, which draws its "
+                        "style and its demonstrations")
     p.add_argument("--jobs", type=validate.arg_int(1, 1024), default=None, metavar="N",
                    help="worker processes that train and fly the policies (default: one per CPU); "
                         "the results do not depend on it")
@@ -42,6 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 MAX_DEMOS = 100     # per training scene: the scripted pilot flies them all over the simulated radio
+MAX_PILOTS = 100    # each flies its own demonstrations
 
 
 def parse_demos(text: str) -> tuple[int, ...]:
@@ -66,8 +71,15 @@ def run_demo(args) -> int:
         cfg = replace(cfg, trials=args.trials)
     if args.seeds is not None:
         cfg = replace(cfg, seeds=args.seeds)
-    if args.demos is not None:
-        cfg = replace(cfg, demos=parse_demos(args.demos))
+    demos = parse_demos(args.demos) if args.demos is not None else cfg.demos
+    table = args.table_demos
+    if table is None:         # the paper's 5 when it is there, else the largest count
+        table = cfg.table_demos if cfg.table_demos in demos else max(demos)
+    if table not in demos:
+        raise UserError(f"--table-demos {table} must be one of the --demos counts ({','.join(map(str, demos))})")
+    cfg = replace(cfg, demos=demos, table_demos=table)
+    if args.pilots is not None:
+        cfg = replace(cfg, pilots=validate.integer(args.pilots, "--pilots", 1, MAX_PILOTS))
     for name in ("eval_seed_base", "pilot_seed_base"):
         value = getattr(args, name)
         if value is not None:
@@ -90,15 +102,16 @@ def run_demo(args) -> int:
     if jobs < 1:
         raise UserError(f"--jobs must be at least 1, got {jobs}")
     t0 = time.perf_counter()
-    out = Path(args.out)
-    res = run(cfg, out, Path(args.cache), jobs=jobs)
-    print("collision rate:")
+    from crazy_safegil.files import check_output_place
+
+    # never `.`, home, or inside a dataset (crazy_safegil/files.py), refused before any stage runs
+    out, cache = check_output_place(args.out, "--out"), check_output_place(args.cache, "--cache")
+    res = run(cfg, out, cache, jobs=jobs)
+    print(f"collision rate at {cfg.table_demos} demonstrations, pooled over {cfg.pilots} pilots:")
     print(table_markdown(res))
     print("goal rate:")
-    print(table_markdown(res, "goal"))
-    unseen = {m: float(np.mean([np.mean(res.table[m][s]) for s in UNSEEN])) for m in res.table}
-    print(f"unseen scenes: BC {100 * unseen['BC']:.0f} % collisions, SAFE-GIL {100 * unseen['SAFE-GIL']:.0f} %, "
-          f"BC + filter {100 * unseen['BC + filter']:.0f} %")
+    print(table_markdown(res, "goal_rate"))
+    print(res.pooled["reading"]["sentence"])
     print("stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in res.stage_times_s.items())
           + f"; total {time.perf_counter() - t0:.0f} s")
     print(f"report: {out / 'report.md'}")

@@ -8,33 +8,79 @@ from pathlib import Path
 import numpy as np
 
 from crazy_safegil import __version__
-from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig, DemoResult
-from crazy_safegil.study.stats import mean_ci
+from crazy_safegil.demo.config import EVAL_SCENES, METHOD_LABELS, TRAIN_SCENES, UNSEEN, DemoConfig, DemoResult
+from crazy_safegil.files import atomic_write_bytes
 
-COLOURS = {"BC": "tab:red", "SAFE-GIL": "tab:blue", "BC + filter": "tab:green"}
+COLOURS = {"BC": "tab:purple", "SAFE-GIL": "tab:blue", "BC + filter": "tab:green"}
 
 
-def table_markdown(res: DemoResult, which: str = "table") -> str:
-    """The collision-rate table (`which="table"`) or the goal-rate table (`"goal"`): per cell the
-    mean of the per-seed rates (every seed flies the same number of flights, so it is also the
-    rate over all flights), the 95 % t-interval of that mean over seeds, and the seeds' spread.
+def _pct(v) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{100 * v:.0f}"
 
-    The interval is over seeds, not flights: the flights of one policy are not independent (they
-    share its route), so an interval over the pooled flights would understate the error."""
-    head = "| method | " + " | ".join(f"{s} ({'unseen' if s in UNSEEN else 'seen'})" for s in EVAL_SCENES) + " |"
-    rows = [head, "|---|" + "---|" * len(EVAL_SCENES)]
-    for label, by_scene in getattr(res, which).items():
-        cells = []
-        for s in EVAL_SCENES:
-            r = np.array(by_scene[s], dtype=np.float64)
-            mean, lo, hi = mean_ci(r)
-            if len(r) > 1:
-                cells.append(f"{100 * mean:.0f} % [{100 * max(lo, 0.0):.0f}, {100 * min(hi, 1.0):.0f}], "
-                             f"seeds ± {100 * r.std():.0f}")
-            else:
-                cells.append(f"{100 * mean:.0f} %")
-        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+
+def table_markdown(res: DemoResult, metric: str = "collision_rate") -> str:
+    """The pooled table at the table's demonstration count (`metric` collision_rate or goal_rate):
+    per method and course the mean over pilots of each pilot's mean over its seeds, [the 95 %
+    nested-bootstrap interval: pilots resampled, then seeds within each], then one row per pilot.
+
+    The interval is over pilots and seeds, not flights: the flights of one policy are not
+    independent (they share its route), and a pilot's policies share that pilot's data."""
+    table = res.pooled["table"][metric]
+    names = [f"{s} ({'unseen' if s in UNSEEN else 'seen'})" for s in EVAL_SCENES]
+    head = "| method | pilot | " + " | ".join(names) + " |"
+    rows = [head, "|---|---|" + "---|" * len(EVAL_SCENES)]
+    pilots = res.pooled["pilots"]
+    for m, by_course in table.items():
+        label = METHOD_LABELS[m]
+        rows.append(f"| **{label}** | pooled | " + " | ".join(
+            f"**{_pct(c['mean'])} %** [{_pct(max(c['lo'], 0.0))}, {_pct(min(c['hi'], 1.0))}]"
+            for c in (by_course[s] for s in EVAL_SCENES)) + " |")
+        for i, p in enumerate(pilots):
+            rows.append(f"| {label} | {p} | " + " | ".join(f"{_pct(by_course[s]['per_pilot'][i])} %"
+                                                          for s in EVAL_SCENES) + " |")
     return "\n".join(rows)
+
+
+def time_markdown(res: DemoResult) -> str:
+    """The median time to the goal (s, from the start to the beginning of the stop that reached it)."""
+    t = res.pooled["time_to_goal_s"]
+    rows = ["| method | " + " | ".join(EVAL_SCENES) + " |", "|---|" + "---|" * len(EVAL_SCENES)]
+    for m, by in t.items():
+        rows.append(f"| {METHOD_LABELS[m]} | " + " | ".join("-" if by[s] is None else f"{by[s]:.1f} s"
+                                                           for s in EVAL_SCENES) + " |")
+    return "\n".join(rows)
+
+
+def reading_markdown(res: DemoResult) -> str:
+    """Per course the paired SAFE-GIL - BC difference (collisions, goal) and the unseen ratio, each
+    with its interval and what it says."""
+    read, goal = res.pooled["reading"], res.pooled["goal_difference"]
+    rows = ["| course | collisions, SAFE-GIL - BC (points) [95 %] | reading "
+            "| goal rate, SAFE-GIL - BC (points) [95 %] |",
+            "|---|---|---|---|"]
+    for c, d in read["courses"].items():
+        g = goal[c]
+        rows.append(f"| {c} | {100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}] | "
+                    f"{d['verdict']} | {100 * g['mean']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}] |")
+    r = read["unseen_ratio"]
+    rows.append(f"| unseen ({', '.join(UNSEEN)}), ratio SAFE-GIL / BC | {r['mean']:.2f} [{r['lo']:.2f}, "
+                f"{r['hi']:.2f}] | {r['verdict']} | |")
+    return "\n".join(rows)
+
+
+def sweep_markdown(res: DemoResult) -> list[str]:
+    sweep = res.pooled.get("sweep") or {}
+    if not sweep:
+        return []
+    rows = ["| SAFE-GIL dmax (x 25 deg) | " + " | ".join(f"{s} collisions" for s in EVAL_SCENES)
+            + " | unseen goal rate |", "|---|" + "---|" * (len(EVAL_SCENES) + 1)]
+    for d, by in sweep.items():
+        goal = np.mean([by["goal"][s]["mean"] for s in UNSEEN])
+        rows.append(f"| {float(d):g} | " + " | ".join(f"{_pct(by[s]['mean'])} % [{_pct(max(by[s]['lo'], 0))}, "
+                                                     f"{_pct(min(by[s]['hi'], 1))}]" for s in EVAL_SCENES)
+                    + f" | {_pct(goal)} % |")
+    return ["## dmax sweep (the paper's Table I question)", "",
+            f"SAFE-GIL at {res.pooled['demos']} demonstrations with each dmax, pooled over pilots.", "", *rows, ""]
 
 
 def _course(ax, scene, plt):
@@ -83,10 +129,10 @@ def _value_slices(fig_path: Path, guidance: dict, dmax: float, cruise_m_s: float
 
 
 def _trajectories(fig_path: Path, res: DemoResult, plt) -> None:
-    """The paper's Fig. 7: the flights of each method (first seed, largest demo count) per course."""
+    """The paper's Fig. 7: the flights of each method (first pilot, first seed, the table's count) per course."""
     from crazy_safegil.course.scene import load_scene
 
-    methods = list(res.table)
+    methods = ["BC", "SAFE-GIL", "BC + filter"]
     fig, axes = plt.subplots(len(methods), len(EVAL_SCENES), figsize=(4.2 * len(EVAL_SCENES), 2.9 * len(methods)),
                              constrained_layout=True, squeeze=False)
     for row, label in enumerate(methods):
@@ -133,7 +179,7 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from crazy_safegil.teleop.scripted import PilotStyle
+    from crazy_safegil.teleop.scripted import PILOT_RANGES, PilotStyle
 
     out.mkdir(parents=True, exist_ok=True)
     _trajectories(out / "trajectories.png", res, plt)
@@ -150,40 +196,70 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
     fig.savefig(out / "value_distribution.png", dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
-    for label, by_k in res.curve.items():
-        ks = sorted(by_k)
-        m = np.array([np.mean(by_k[k]) for k in ks]) * 100
-        sd = np.array([np.std(by_k[k]) for k in ks]) * 100
-        ax.errorbar(ks, m, yerr=sd, marker="o", capsize=3, label=label, color=COLOURS.get(label))
+    curve = res.pooled["curve"]
+    for i, (m, by_k) in enumerate(curve.items()):
+        ks = sorted(by_k, key=int)
+        mean = np.array([by_k[k]["mean"] for k in ks]) * 100
+        err = np.array([[by_k[k]["mean"] - max(by_k[k]["lo"], 0), min(by_k[k]["hi"], 1) - by_k[k]["mean"]]
+                        for k in ks]).T * 100
+        x = np.array([int(k) for k in ks]) + (i - 0.5) * 0.08      # side by side, not on top of each other
+        ax.errorbar(x, mean, yerr=err, marker="o", capsize=3, label=METHOD_LABELS[m], color=COLOURS[METHOD_LABELS[m]])
+    ax.set_xticks([int(k) for k in sorted(next(iter(curve.values())), key=int)])
     ax.set_xlabel("demonstrations per training scene")
-    ax.set_ylabel("collision rate on unseen scenes (%)")
+    ax.set_ylabel("collision rate on unseen courses (%)")
+    ax.set_title("pooled over pilots; 95 % nested bootstrap", fontsize=9)
     ax.legend()
     fig.savefig(out / "collisions_vs_demos.png", dpi=110)
     plt.close(fig)
+    tiny = cfg == DemoConfig.tiny()
+    pilots = ", ".join(str(p["pilot"]) for p in res.pilots)
     lines = [
         "# SAFE-GIL on the simulated Crazyflie",
         "",
-        f"Command: `safegil demo{' --full' if cfg == DemoConfig.full() else ''}` with eval seed base "
-        f"{cfg.eval_seed_base}, pilot seed base {cfg.pilot_seed_base}; crazy_safegil {__version__}.",
-        f"Demonstrations per training scene ({', '.join(TRAIN_SCENES)}): {max(cfg.demos)} (curve: "
-        f"{', '.join(map(str, cfg.demos))}); policy seeds: {cfg.seeds}; evaluation flights per cell and seed: "
-        f"{cfg.trials}; dmax {cfg.dmax} (x 25 deg); C policies flown on board.",
+        *(["**A --tiny run: a smoke test of the pipeline whose numbers mean nothing.**", ""] if tiny else []),
+        f"Command: `safegil demo{' --full' if cfg == DemoConfig.full() else ' --tiny' if tiny else ''}` with "
+        f"{cfg.pilots} pilots (seeds {pilots}; pilot seed base {cfg.pilot_seed_base}), eval seed base "
+        f"{cfg.eval_seed_base}; crazy_safegil {__version__}.",
+        f"Table at {cfg.table_demos} demonstrations per training scene ({', '.join(TRAIN_SCENES)}); curve over "
+        f"{', '.join(map(str, cfg.demos))}; policy seeds per pilot: {cfg.seeds}; evaluation flights per cell and "
+        f"seed: {cfg.trials}; dmax {cfg.dmax} (x 25 deg); C policies flown on board. A flight reaches the goal "
+        "when it stops in the goal box (inside at <= 0.2 m/s for 0.5 s).",
         "",
-        "## Collision rate (the layout of the paper's Table III)",
+        "## The reading",
         "",
-        "Per cell: the mean of the per-seed rates, [its 95 % t-interval over the training seeds, the unit of",
-        "replication], and the spread (standard deviation) of the per-seed rates.",
+        res.pooled["reading"]["sentence"],
+        "",
+        reading_markdown(res),
+        "",
+        "Decided before the data (docs/results.md): ahead when the 95 % interval of the paired difference "
+        "lies below 0 (of the ratio, below 1), behind when above, otherwise the data cannot tell.",
+        "",
+        "## Collision rate (the layout of the paper's Table III), pooled over pilots",
+        "",
+        "Per method: the pooled mean (pilots weigh the same), [its 95 % nested-bootstrap interval: pilots",
+        "resampled, then the training seeds within each], then each pilot's mean over its seeds.",
         "",
         table_markdown(res),
         "",
         "Paper, Table III (hardware): BC 20-80 % collisions, SAFE-GIL 0 %; BC + filter safe at a cost in "
         "performance.",
         "",
-        "## Goal rate (reached the goal box within the time limit; the rest collided or timed out)",
+        "## Goal rate (stopped in the goal box within the time limit; the rest collided or timed out)",
         "",
-        table_markdown(res, "goal"),
+        table_markdown(res, "goal_rate"),
+        "",
+        "Median time to the goal (the flights that reached it):",
+        "",
+        time_markdown(res),
         "",
         "A collision rate alone can flatter a policy that stops short of the goal: read both tables.",
+        "",
+        *sweep_markdown(res),
+        "## The pilots",
+        "",
+        "Each pilot's style (teleop.scripted.PilotStyle.drawn; docs/teleop.md):",
+        "",
+        *[f"- {p['pilot']}: " + ", ".join(f"{k} {p['style'][k]:g}" for k in PILOT_RANGES) for p in res.pilots],
         "",
         "## The guidance (per course)",
         "",
@@ -196,7 +272,7 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
         "What the disturbance aims at (share of frames with V < 0.5 m whose d* acceleration has a positive",
         "component toward the nearest failure surface), V of the recorded states, and the stored label",
         "against the stick the pilot moved (the label is its delay-free command at the recorded state; a",
-        "slope on d would be compensation of the disturbance taught to the policy).",
+        "slope on d would be compensation of the disturbance taught to the policy). First pilot's data.",
         "",
         *_diagnostics_markdown(res),
         "",
@@ -212,6 +288,4 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
             lines.append(f"- {m} `{name}`: " + ", ".join(f"{o} {outcomes.count(o)}" for o in sorted(set(outcomes))))
     lines.append("")
     lines.append("Rerun recordings of the collection flights: `cache/demo/collect/*/rerun/collection.rrd`.")
-    tmp = out / "report.md.partial"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "report.md")
+    atomic_write_bytes(out / "report.md", ("\n".join(lines) + "\n").encode())

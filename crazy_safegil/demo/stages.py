@@ -79,10 +79,11 @@ def guidance_for(scene_name: str, cfg: DemoConfig, cache: Path, progress: Progre
     return out
 
 
-def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, cache: Path,
-            progress: Progress) -> Path:
-    """K scripted demonstrations of one scene over sim:// (cflib, lockstep), guided or not, recorded
-    by `safegil fly`'s own function (teleop.session.fly)."""
+def collect(scene_name: str, dmax: float, pilot: int, guidance_dir: Path, cfg: DemoConfig, cache: Path,
+            progress: Progress | None = None) -> Path:
+    """K scripted demonstrations of one scene by one pilot (its seed: PilotStyle.drawn and the first
+    episode seed) over sim:// (cflib, lockstep), guided with this dmax (SAFE-GIL) or not (0: BC's
+    data), recorded by `safegil fly`'s own function (teleop.session.fly)."""
     from crazy_safegil.course.scene import load_scene
     from crazy_safegil.dataset.store import DatasetError, is_dataset, read_info
     from crazy_safegil.teleop.app import FlyConfig
@@ -91,11 +92,13 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
     from crazy_safegil.teleop.session import fly
 
     k = max(cfg.demos)
+    guided = dmax > 0
+    style = PilotStyle.drawn(pilot)
     meta = json.loads((guidance_dir / "guidance.json").read_text())
     # The pilot's style is part of what it flies (a changed route is a new dataset).
-    key = _key("collect", __version__, scene_name, guided, k, cfg.dmax if guided else 0.0, cfg.pilot_seed_base,
-               meta["build_key"], asdict(PilotStyle()))
-    out = cache / "collect" / f"{scene_name}-{'safegil' if guided else 'bc'}-{key}"
+    key = _key("collect", __version__, scene_name, k, dmax, pilot, meta["build_key"], asdict(style), "goal-stop")
+    tag = f"safegil{dmax:g}" if guided else "bc"
+    out = cache / "collect" / f"{scene_name}-p{pilot}-{tag}-{key}"
     try:
         if is_dataset(out) and read_info(out)["total_episodes"] >= k:
             return out
@@ -106,13 +109,14 @@ def collect(scene_name: str, guided: bool, guidance_dir: Path, cfg: DemoConfig, 
     shutil.rmtree(tmp, ignore_errors=True)
     scene = load_scene(scene_name)
     # Unguided flights still carry the model with dmax = 0: V is recorded, nothing is injected.
-    fly_cfg = FlyConfig(scene=scene, dmax=cfg.dmax if guided else 0.0, episodes=k, seed=cfg.pilot_seed_base)
-    session = fly(f"sim://{scene_name}?seed={cfg.pilot_seed_base}&lockstep=1&id=demo-{key}", fly_cfg,
-                  make_pilot("scripted", scene, cfg.pilot_seed_base, None), tmp, guidance=guidance_dir,
+    fly_cfg = FlyConfig(scene=scene, dmax=dmax, episodes=k, seed=pilot)
+    session = fly(f"sim://{scene_name}?seed={pilot}&lockstep=1&id=demo-{key}", fly_cfg,
+                  make_pilot("scripted", scene, pilot, None, style=style), tmp, guidance=guidance_dir,
                   rrd_path=tmp / "rerun" / "collection.rrd", toc_cache=cache / "toc", forget_sim=True)
     outcomes = [e.outcome for e in session.episodes]
-    progress.note(f"collected {scene_name} {'SAFE-GIL' if guided else 'BC'}: "
-                  + ", ".join(f"{o} {outcomes.count(o)}" for o in sorted(set(outcomes))))
+    if progress:
+        progress.note(f"collected {scene_name}, pilot {pilot}, {'SAFE-GIL dmax %g' % dmax if guided else 'BC'}: "
+                      + ", ".join(f"{o} {outcomes.count(o)}" for o in sorted(set(outcomes))))
     tmp.rename(out)
     return out
 
@@ -126,18 +130,24 @@ def train_config(cfg: DemoConfig, seed: int):
     return replace(tcfg, features=tuple(cfg.features)) if cfg.features else tcfg
 
 
-def train(method: str, datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
+def train(datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
+    """One policy on the first `demos` demonstrations of each dataset (cached by what it depends on)."""
     from crazy_safegil.dataset import tofmemory
     from crazy_safegil.train.policy import train_run
 
     tcfg = train_config(cfg, seed)
     # the ToF memory is replayed from the datasets at training: its definition is part of the model
     key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg), tofmemory.definition())
-    out = cache / "train" / f"{method}-k{demos}-s{seed}-{key}"
+    out = cache / "train" / f"k{demos}-s{seed}-{key}"
     if _cached_json(out / "config.json") is None:
         shutil.rmtree(out, ignore_errors=True)       # a damaged cache entry is the demo's own: retrained
         train_run([str(d) for d in datasets], out, tcfg, overwrite=True, progress=None, max_episodes=demos)
     return out
+
+
+def train_many(jobs_: list[tuple], cfg: DemoConfig, cache: Path, jobs: int) -> list[Path]:
+    """train() of each (datasets, demos, seed), on `jobs` workers."""
+    return map_pool(train, [(ds, k, s, cfg, cache) for ds, k, s in jobs_], jobs)
 
 
 def export(run: Path, cache: Path) -> Path:
@@ -268,79 +278,101 @@ def diagnose(dataset: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------- the study
+def cells(cfg: DemoConfig) -> list[tuple]:
+    """Every (pilot, label, course, demos, seed, dmax) the demo flies: the table (three methods,
+    every course, cfg.table_demos), the curve (BC and SAFE-GIL on the unseen courses at the other
+    counts) and the dmax sweep (SAFE-GIL at the table's count, every course), for every pilot."""
+    out = []
+    for p in cfg.pilot_seeds():
+        for s in range(cfg.seeds):
+            for label in ("BC", "SAFE-GIL", "BC + filter"):
+                dm = cfg.dmax if label == "SAFE-GIL" else 0.0
+                out += [(p, label, c, cfg.table_demos, s, dm) for c in EVAL_SCENES]
+            for label in ("BC", "SAFE-GIL"):
+                dm = cfg.dmax if label == "SAFE-GIL" else 0.0
+                out += [(p, label, c, k, s, dm) for k in cfg.demos if k != cfg.table_demos for c in UNSEEN]
+            out += [(p, "SAFE-GIL", c, cfg.table_demos, s, d) for d in cfg.dmax_sweep if d != cfg.dmax
+                    for c in EVAL_SCENES]
+    return out
+
+
 def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = None, jobs: int = 1) -> DemoResult:
-    """The demo; `jobs` worker processes train and fly the policies (the results do not depend on it)."""
+    """The demo; `jobs` worker processes collect, train and fly (the results do not depend on it)."""
     from crazy_safegil.dataset import store
+    from crazy_safegil.demo import pooled
+    from crazy_safegil.teleop.scripted import PilotStyle
 
     progress = progress or Progress()
     res = DemoResult(config={**asdict(cfg), "version": __version__})
+    pilots = cfg.pilot_seeds()
+    res.pilots = [{"pilot": p, "style": asdict(PilotStyle.drawn(p))} for p in pilots]
     progress.stage("guidance")
     guidance = {s: guidance_for(s, cfg, cache, progress) for s in EVAL_SCENES}
     progress.stage("collect")
-    data = {m: [collect(s, m == "safegil", guidance[s], cfg, cache, progress) for s in TRAIN_SCENES]
-            for m in ("bc", "safegil")}
-    for m, dirs in data.items():
-        v = np.concatenate([store.known_value(store.read_frames(d)) for d in dirs])
-        res.data_values[m] = v[np.isfinite(v)].tolist()
-        res.collected[m] = {d.name: [e["outcome"] for e in store.read_episodes(d)] for d in dirs}
-        res.diagnostics[m] = {s: diagnose(d) for s, d in zip(TRAIN_SCENES, dirs)}
-    for s, g in guidance.items():
+    # One data source per pilot and dmax (0: BC's unguided flights); the sweep's dmax are SAFE-GIL's too.
+    dmaxes = sorted({0.0, cfg.dmax, *cfg.dmax_sweep})
+    sources = [(p, d) for p in pilots for d in dmaxes]
+    jobs_c = [(sc, d, p, guidance[sc], cfg, cache) for p, d in sources for sc in TRAIN_SCENES]
+    dirs = map_pool(collect, jobs_c, jobs)
+    data = {src: dirs[i * len(TRAIN_SCENES):(i + 1) * len(TRAIN_SCENES)] for i, src in enumerate(sources)}
+    for (p, d), ds in data.items():
+        m = "safegil" if d > 0 else "bc"
+        for sc, dd in zip(TRAIN_SCENES, ds):
+            outcomes = [e["outcome"] for e in store.read_episodes(dd)]
+            res.collected.setdefault(m if d in (0.0, cfg.dmax) else f"safegil dmax {d:g}", {})[dd.name] = outcomes
+        if d in (0.0, cfg.dmax):
+            v = np.concatenate([store.known_value(store.read_frames(dd)) for dd in ds])
+            res.data_values.setdefault(m, []).extend(v[np.isfinite(v)].tolist())
+            if p == pilots[0]:
+                res.diagnostics[m] = {sc: diagnose(dd) for sc, dd in zip(TRAIN_SCENES, ds)}
+    summary = {}
+    for by in res.collected.values():
+        for o in (o for outs in by.values() for o in outs):
+            summary[o] = summary.get(o, 0) + 1
+    progress.note(f"{len(jobs_c)} datasets of {max(cfg.demos)} demonstrations ({len(pilots)} pilots): "
+                  + ", ".join(f"{o} {n}" for o, n in sorted(summary.items())))
+    for sc, g in guidance.items():
         meta = json.loads((g / "guidance.json").read_text())
-        res.guidance[s] = {"grid": meta["grid"], "metrics": meta["metrics"]}
+        res.guidance[sc] = {"grid": meta["grid"], "metrics": meta["metrics"]}
+    flights = cells(cfg)
     progress.stage("train")
-    keys = [(m, k, s) for m in data for k in cfg.demos for s in range(cfg.seeds)]
-    runs = dict(zip(keys, map_pool(train, [(m, data[m], k, s, cfg, cache) for m, k, s in keys], jobs)))
+    policies = sorted({(p, 0.0 if label == "BC + filter" else d, k, s) for p, label, _, k, s, d in flights})
+    runs = dict(zip(policies, train_many([(data[(p, d)], k, s) for p, d, k, s in policies], cfg, cache, jobs)))
     progress.stage("export")
     cdirs = {key: export(r, cache) for key, r in runs.items()}
     progress.stage("evaluate")
-    kmax = max(cfg.demos)
-    methods = {"BC": ("bc", None), "SAFE-GIL": ("safegil", None), "BC + filter": ("bc", "filter")}
-    # Every flight of the table and of the curve (the smaller counts on the unseen courses only),
-    # keyed by (label, scene, demos, seed); trajectories of seed 0 at kmax.
-    cells = [(label, scene, kmax, s) for label in methods for scene in EVAL_SCENES for s in range(cfg.seeds)]
-    cells += [(label, scene, k, s) for label in ("BC", "SAFE-GIL") for k in cfg.demos if k != kmax
-              for s in range(cfg.seeds) for scene in UNSEEN]
+    first = (pilots[0], cfg.table_demos, 0)
     # One batch per course and at most BATCH_POLICIES policies: the batches are the pool's tasks.
-    groups = [[c for c in cells if c[1] == scene] for scene in EVAL_SCENES]
+    groups = [[c for c in flights if c[2] == sc] for sc in EVAL_SCENES]
     groups = [g[i:i + BATCH_POLICIES] for g in groups for i in range(0, len(g), BATCH_POLICIES)]
-    calls = [(g[0][1], [(cdirs[(methods[label][0], k, s)], guidance[scene] if methods[label][1] else None,
-                         k == kmax and s == 0) for label, scene, k, s in g], cfg, cache) for g in groups]
-    progress.note(f"{len(cells)} policies x courses of {cfg.trials} flights, in {len(groups)} batches on "
+    calls = [(g[0][2], [(cdirs[(p, 0.0 if label == "BC + filter" else d, k, s)],
+                         guidance[sc] if label == "BC + filter" else None,
+                         (p, k, s) == first and d in (0.0, cfg.dmax)) for p, label, sc, k, s, d in g], cfg, cache)
+             for g in groups]
+    progress.note(f"{len(flights)} policies x courses of {cfg.trials} flights, in {len(groups)} batches on "
                   f"{jobs} worker(s)")
     flown = {c: r for g, rs in zip(groups, map_pool(evaluate, calls, jobs)) for c, r in zip(g, rs)}
-    for label in methods:
-        res.table[label], res.goal[label] = {}, {}
-        for scene in EVAL_SCENES:
-            per_seed = [flown[(label, scene, kmax, s)] for s in range(cfg.seeds)]
-            res.table[label][scene] = [r["collision_rate"] for r in per_seed]
-            res.goal[label][scene] = [r["goal_rate"] for r in per_seed]
-            res.runs.extend(_run_entry(label, scene, kmax, s, r) for s, r in enumerate(per_seed))
-            if "xy" in per_seed[0]:
-                res.trajectories.setdefault(scene, {})[label] = per_seed[0]["xy"]
-    for label in ("BC", "SAFE-GIL"):
-        res.curve[label] = {}
-        for k in cfg.demos:
-            if k != kmax:
-                res.runs.extend(_run_entry(label, sc, k, s, flown[(label, sc, k, s)])
-                                for s in range(cfg.seeds) for sc in UNSEEN)
-            res.curve[label][k] = [float(np.mean([flown[(label, sc, k, s)]["collision_rate"] for sc in UNSEEN]))
-                                   for s in range(cfg.seeds)]
+    for (p, label, sc, k, s, d), r in flown.items():
+        res.runs.append(_run_entry(p, label, sc, k, s, d, r))
+        if "xy" in r:
+            res.trajectories.setdefault(sc, {})[label] = r["xy"]
+    res.pooled = pooled.summary(res.runs, cfg)
     progress.stage("report")
     report.write_report(res, cfg, out, guidance)
     progress.done()
     res.stage_times_s = dict(progress.times)
     body = {k: v for k, v in asdict(res).items() if k not in ("trajectories", "data_values")}
-    tmp = out / "results.json.partial"
-    tmp.write_text(json.dumps(body, indent=1, default=float))
-    tmp.replace(out / "results.json")
+    atomic_write_bytes(out / "results.json", json.dumps(body, indent=1, default=float).encode())
     return res
 
 
-def _run_entry(label: str, course: str, demos: int, seed: int, r: dict) -> dict:
+def _run_entry(pilot: int, label: str, course: str, demos: int, seed: int, dmax: float, r: dict) -> dict:
     from crazy_safegil.demo.config import METHOD_IDS, RUN_KEYS
 
-    entry = {"method": METHOD_IDS[label], "course": course, "demos": int(demos), "seed": int(seed),
-             "trials": int(r["trials"]), "collision_rate": r["collision_rate"], "goal_rate": r["goal_rate"],
-             "timeout_rate": r["timeout_rate"]}
+    t = [v for v in (r.get("time_to_goal_s") or []) if v is not None]
+    entry = {"pilot": int(pilot), "method": METHOD_IDS[label], "course": course, "demos": int(demos),
+             "seed": int(seed), "dmax": float(dmax), "trials": int(r["trials"]), "collision_rate": r["collision_rate"],
+             "goal_rate": r["goal_rate"], "timeout_rate": r["timeout_rate"],
+             "time_to_goal_s": float(np.median(t)) if t else None}
     assert tuple(entry) == RUN_KEYS
     return entry
