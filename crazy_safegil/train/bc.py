@@ -161,23 +161,7 @@ _BETA1, _BETA2, _EPS = 0.9, 0.999, 1e-8     # torch.optim.Adam's defaults
 _DRAW_CHUNK = 64                            # minibatches drawn ahead per model (same sequence as one by one)
 
 
-class _Tanh(torch.autograd.Function):
-    """tanh as 2 sigmoid(2x) - 1 (within 2e-7 of torch.tanh): torch's CPU tanh is ~10x slower than
-    its sigmoid (2.7 against 0.28 ns per element here) and was most of a small MLP's training time."""
-
-    @staticmethod
-    def forward(ctx, x):
-        y = torch.sigmoid(x * 2).mul_(2).sub_(1)
-        ctx.save_for_backward(y)
-        return y
-
-    @staticmethod
-    def backward(ctx, g):
-        (y,) = ctx.saved_tensors
-        return g * (1 - y * y)
-
-
-_TRAIN_ACTIVATIONS = {"tanh": _Tanh.apply, "relu": torch.relu, "elu": nn.functional.elu}
+_HIDDEN_ACTIVATIONS = {"relu": torch.relu, "elu": nn.functional.elu}   # tanh: see _mlp
 
 
 def _linears(pol: BCPolicy) -> list[nn.Linear]:
@@ -208,18 +192,26 @@ class _Layout:
                 lin.weight.copy_(W.t()); lin.bias.copy_(b.reshape(-1))
 
 
-def _mlp(x, params, act):
-    """x [M, B, in] (or [B, in] with one model's params) -> outputs."""
+def _mlp(x, params, activation: str):
+    """x [M, B, in] (or [B, in] with one model's params) -> outputs. A tanh MLP is computed as the
+    same function of sigmoids, tanh(a) = 2 sigmoid(2a) - 1 with the scale and shift folded into the
+    weights: torch's CPU tanh is ~10x slower than its sigmoid (2.7 against 0.28 ns per element
+    here) and was most of a small policy's training time."""
     n = len(params) // 2
+    fold = activation == "tanh"
     for i in range(n):
         W, b = params[2 * i], params[2 * i + 1]
+        if fold and i > 0:           # this layer reads s = (h + 1) / 2 of the one before
+            b, W = b - W.sum(-2, keepdim=True), W * 2
+        if fold and i < n - 1:       # and gives sigmoid(2 a)
+            b, W = b * 2, W * 2
         x = torch.baddbmm(b, x, W) if x.dim() == 3 else torch.addmm(b, x, W)
         if i < n - 1:
-            x = act(x)
+            x = torch.sigmoid(x) if fold else _HIDDEN_ACTIVATIONS[activation](x)
     return x
 
 
-def _evaluate(m: _Model, step: int, flat_m: torch.Tensor, layout: _Layout, act) -> None:
+def _evaluate(m: _Model, step: int, flat_m: torch.Tensor, layout: _Layout, act: str) -> None:
     """train_bc's periodic check: losses on the whole splits; the best validation loss's weights kept."""
     params = layout.views(flat_m)
     with torch.no_grad():
@@ -235,7 +227,7 @@ def _train_group(models: list[_Model], batch: int, on_step) -> None:
     """Adam on M same-shaped MLPs at once, each with its own minibatches (own generator, own
     training split), cosine lr over its own steps and weight decay. A model leaves the batch after
     its last step, so its weights are never touched again."""
-    act = _TRAIN_ACTIVATIONS[models[0].config.activation]
+    act = models[0].config.activation
     layout = _Layout(models[0].policy)
     with torch.no_grad():
         flat = torch.stack([layout.flatten(m.policy) for m in models])
