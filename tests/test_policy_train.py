@@ -95,7 +95,7 @@ def test_train_run_writes_state_dict_config_and_curves(demos, tmp_path):
     cfg = P.TrainConfig(epochs=3, hidden=(16, 16), seed=0)
     run = tmp_path / "run"
     config = P.train_run([demos], run, cfg, progress=None)
-    assert sorted(p.name for p in run.iterdir()) == ["config.json", "curves.png", "model.pt"]
+    assert sorted(p.name for p in run.iterdir()) == [".safegil-output.json", "config.json", "curves.png", "model.pt"]
     c = json.loads((run / "config.json").read_text())
     assert c["features"] == list(O.DEFAULT_FEATURES) and c["model"]["hidden"] == [16, 16]
     h = c["history"]

@@ -6,7 +6,9 @@ turn its journal into an "interrupted" episode. So every writer of a folder (Dat
 recover()) holds this lock, and the second one gets one line naming the holder instead. The choice
 for a second pilot app on the same dataset: it is refused before it connects to a drone, and the
 first one's data is untouched. flock: released by the kernel when the process dies, so a killed
-recording never leaves a stale lock (the file itself stays, empty of meaning).
+recording never leaves a stale lock (the file itself stays, empty of meaning). The lock file is
+opened without following a link (O_NOFOLLOW): a `.lock` planted as a symbolic link is refused,
+where O_CREAT alone would write "process PID" into whatever file the link names.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import os
 from pathlib import Path
 
 from crazy_safegil.errors import UserError
+from crazy_safegil.files import open_nofollow
 
 LOCK_FILE = ".lock"
 
@@ -28,7 +31,7 @@ class FolderLock:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / LOCK_FILE
-        self._fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        self._fd = open_nofollow(path, os.O_RDWR | os.O_CREAT, 0o644, "dataset lock")
         try:
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

@@ -15,6 +15,12 @@ place (atomic on POSIX), then the metadata files are rewritten the same way, inf
 so a crash leaves either the old or the new dataset, never a half. While an episode runs its
 frames go to a journal, flushed every second; if the process dies, the next `DatasetWriter`
 on the folder (or `recover()`) turns the journal into an episode marked `status = "interrupted"`.
+A new dataset's metadata (no episode yet) is written before its first journal, so once a folder
+holds anything recorded it is a dataset that reads without `--recover`. A commit that fails (a
+full disk, a folder turned read-only) is undone: the episode's files are removed and the metadata
+written back as it was, so the dataset stays the one before the episode and the journal keeps the
+episode's frames for recovery (a commit whose undo failed too is not recovered a second time).
+Every file is written without following a link (crazy_safegil/files.py).
 
 Older recordings (crazy_safegil 0.1 before this layout: meta/tasks.jsonl, the firmware clock
 in `timestamp`, no per-episode statistics) are read as they are and upgraded by `migrate()`.
@@ -36,7 +42,7 @@ from crazy_safegil import __version__
 from crazy_safegil.dataset import schema, stats
 from crazy_safegil.dataset.lock import LOCK_FILE, FolderLock
 from crazy_safegil.errors import UserError
-from crazy_safegil.files import atomic_write_bytes
+from crazy_safegil.files import atomic_write_bytes, check_output_place, open_nofollow, refuse_link
 
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -102,7 +108,8 @@ class DatasetWriter:
 
     def __init__(self, root: str | Path, append: bool = False, task: str = DEFAULT_TASK,
                  provenance: dict | None = None):
-        self.root = Path(root)
+        # never `.`, home, a link, nor inside another dataset (crazy_safegil/files.py)
+        self.root = check_output_place(root)
         if self.root.exists() and not self.root.is_dir():
             raise DatasetError(f"{self.root} is a file, not a dataset folder; choose another --out")
         if is_dataset(self.root) and not append:
@@ -152,13 +159,15 @@ class DatasetWriter:
         if self._episode_meta is not None:
             raise RuntimeError("an episode is already being recorded")
         index = self.num_episodes
-        self._episode_meta = {"episode_index": index, "scene": scene, "pilot": pilot, "seed": int(seed),
-                              "guided": bool(guided), "dmax": float(dmax), "task": self.task}
-        self._frames = []
-        jdir = self.root / "journal"
+        meta = {"episode_index": index, "scene": scene, "pilot": pilot, "seed": int(seed),
+                "guided": bool(guided), "dmax": float(dmax), "task": self.task}
+        if not is_dataset(self.root):
+            self._store.write_meta()          # a dataset (of no episode) before anything is recorded
+        jdir = refuse_link(self.root / "journal", "journal")
         jdir.mkdir(parents=True, exist_ok=True)
-        self._journal = open(jdir / f"episode-{index:06d}.jsonl", "w")
-        self._journal.write(json.dumps({"meta": self._episode_meta}) + "\n")
+        self._journal = _open_journal(jdir / f"episode-{index:06d}.jsonl")
+        self._episode_meta, self._frames = meta, []       # open only once its journal is
+        self._journal.write(json.dumps({"meta": meta}) + "\n")
         self._journal.flush()
         return index
 
@@ -200,7 +209,11 @@ class DatasetWriter:
             self._close_journal(unlink=True)
 
     def _close_journal(self, unlink: bool) -> None:
-        self._journal.close()
+        try:
+            self._journal.close()
+        except OSError:
+            if not unlink:                # a journal being dropped may fail its last flush (a full disk)
+                raise
         if unlink:
             (self.root / "journal" / f"episode-{self._episode_meta['episode_index']:06d}.jsonl").unlink(missing_ok=True)
         self._episode_meta, self._frames, self._journal = None, [], None
@@ -218,6 +231,11 @@ class DatasetWriter:
                 self._store.write_meta()
         finally:
             self._lock.release()
+
+
+def _open_journal(path: Path):
+    """The journal file, opened for writing without following a link (a planted one is refused)."""
+    return os.fdopen(open_nofollow(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, what="journal"), "w")
 
 
 def _jsonable(v):
@@ -320,14 +338,48 @@ class _Store:
                pause: Callable[[], None] = _no_pause) -> None:
         index = meta["episode_index"]
         task = meta.get("task", DEFAULT_TASK)
+        tasks_before = list(self.tasks)
         if task not in self.tasks:
             self.tasks.append(task)
         start = self.episodes[-1]["dataset_to_index"] if self.episodes else 0
         table = _frames_table([_upgrade_frame(fr) for fr in frames], index, start, self.tasks.index(task), pause)
         chunk, file = data_file(index)
-        pause()
-        _atomic_write_table(self.root / DATA_PATH.format(chunk_index=chunk, file_index=file), table)
+        data_path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         mchunk, mfile = _meta_file(index)
+        key = (mchunk, mfile)
+        before = (list(self.episodes), dict(self.totals))
+        try:
+            self._commit(meta, frames, outcome, status, pause, index, task, start, table, data_path, key)
+        except (OSError, UserError):      # a full disk, a read-only folder, a planted link
+            self._undo(before, key, data_path, tasks_before)
+            raise
+
+    def _undo(self, before, key, data_path: Path, tasks: list[str]) -> None:
+        """Put the dataset back as it was before a failed commit (a full disk, a read-only folder):
+        first the episode table without the new row, then the new data file removed (which frees
+        the space the rest needs), then the rest of the metadata. If a step fails, what is on disk
+        still reads: a table row never points at a removed file; the journal (kept) is recovered
+        once (_recover_locked knows an episode already in the table)."""
+        self.episodes, self.totals, self.tasks = before[0], before[1], tasks
+        table = self._file_table(key, self.episodes)
+        self._tables.pop(key, None)
+        table_path = self.root / EPISODES_PATH.format(chunk_index=key[0], file_index=key[1])
+        try:
+            if len(table):
+                self._tables[key] = table
+                _atomic_write_table(table_path, table)
+            else:                                      # the episode began a new file of the table
+                table_path.unlink(missing_ok=True)
+            data_path.unlink(missing_ok=True)
+            self.write_meta(only_file=key)
+        except (OSError, UserError):
+            pass
+
+    def _commit(self, meta, frames, outcome, status, pause, index, task, start, table, data_path, key) -> None:
+        chunk, file = data_file(index)
+        mchunk, mfile = key
+        pause()
+        _atomic_write_table(data_path, table)
         ep_stats = _episode_stats(table, pause)
         row = {"episode_index": index, "tasks": [task], "length": len(table), "data/chunk_index": chunk,
                "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + len(table),
@@ -339,7 +391,6 @@ class _Store:
             pause()
             self.totals[name] = stats.aggregate([self.totals[name], d]) if name in self.totals else d
         # The episode table's file of this episode, kept as an arrow table and grown by one row.
-        key = (mchunk, mfile)
         pause()
         before = self._tables[key] if key in self._tables else self._file_table(key, self.episodes[:-1])
         self._tables[key] = pa.concat_tables([before, pa.Table.from_pylist([row], schema=schema.EPISODE_SCHEMA)]
@@ -355,7 +406,7 @@ class _Store:
         """Rewrite the metadata, info.json last; of the episode table only the file `only_file`
         (None: every file); pause() between the files."""
         if only_file is not None:
-            tables = {only_file: self._tables[only_file]}
+            tables = {only_file: self._tables[only_file]} if only_file in self._tables else {}
         else:
             keys = {(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"]) for e in self.episodes}
             tables = {key: self._file_table(key, self.episodes) for key in sorted(keys)}
@@ -435,7 +486,7 @@ def _recover_locked(root: Path, provenance: dict | None = None) -> list[int]:
         store = _Store.load(root)
     else:
         store = _Store(root, [], [], dict(provenance or {}))
-    recovered = []
+    recovered, stale = [], False
     for path in sorted(jdir.glob("episode-*.jsonl")):
         meta, frames = None, []
         for line in path.read_text().splitlines():
@@ -447,12 +498,24 @@ def _recover_locked(root: Path, provenance: dict | None = None) -> list[int]:
                 meta = obj["meta"]
             else:
                 frames.append(obj)
-        if meta is not None and frames:
+        if meta is not None and frames and _committed(store.episodes, meta):
+            stale = True                  # its commit reached the episode table, then failed (and its undo)
+        elif meta is not None and frames:
             meta["episode_index"] = len(store.episodes)
             store.commit(meta, frames, "interrupted", "interrupted")
             recovered.append(meta["episode_index"])
         path.unlink()
+    if stale and not recovered:
+        store.write_meta()                # the rest of that commit: stats and info.json
     return recovered
+
+
+def _committed(episodes: list[dict], meta: dict) -> bool:
+    """Whether the journal's episode is in the table already: a writer numbers its journal by the
+    table's length, so an index below it with the same scene, pilot and seed is that episode."""
+    i = meta.get("episode_index")
+    return isinstance(i, int) and 0 <= i < len(episodes) and all(
+        episodes[i].get(k) == meta.get(k) for k in ("scene", "pilot", "seed"))
 
 
 def layout(root: str | Path) -> int:

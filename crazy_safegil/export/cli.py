@@ -137,7 +137,7 @@ def run_sim_eval(args) -> int:
     from crazy_safegil.export.evaluate import fly_batch, write_json
     from crazy_safegil.export.host import CPolicy
     from crazy_safegil.export.onboard import OnboardPolicyApp, TorchPolicyApp
-    from crazy_safegil.files import check_new_file
+    from crazy_safegil.files import MADE_BY, check_new_file
 
     scene = load_scene(args.scene)
     out = check_new_file(args.out or f"out/sim_eval/{scene.name}-seed{args.seed_base}.json", args.overwrite)
@@ -145,8 +145,8 @@ def run_sim_eval(args) -> int:
     z = scene.flight_height_m
     res = fly_batch(OnboardPolicyApp(policy, z, args.max_angle), scene, args.trials, args.seed_base, args.max_time,
                     args.noise)
-    extra = {"policy_c": str(args.policy_c), "max_angle_deg": args.max_angle, "noise_scale": args.noise,
-             "max_time_s": args.max_time}
+    extra = {"made_by": MADE_BY, "policy_c": str(args.policy_c), "max_angle_deg": args.max_angle,
+             "noise_scale": args.noise, "max_time_s": args.max_time}
     if args.torch_run:
         from crazy_safegil.train.policy import load_run
 

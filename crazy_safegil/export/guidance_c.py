@@ -40,7 +40,7 @@ from crazy_safegil.export import ExportError
 from crazy_safegil.export.cmlp import c_float, describe, forward_source, header_block, macs, weights_file
 from crazy_safegil.export.fold import FoldedPolicy, Layer
 from crazy_safegil.export.onnx_io import to_onnx_bytes
-from crazy_safegil.export.writer import onnx_outputs, write_c_dir
+from crazy_safegil.export.writer import check_c_dir, onnx_outputs, write_c_dir
 from crazy_safegil.guidance.network import INPUT_NAMES, ValueNet
 from crazy_safegil.guidance.onboard import LOG_LAYOUT, CGuidance, scene_id, state_layout_id
 from crazy_safegil.guidance.runtime import CORNERS, LOOKAHEAD_S, GuidanceError, load_meta, lookahead_inputs
@@ -298,6 +298,9 @@ def _corner_table() -> str:
     return f"const float guidance_corner[GUIDANCE_NUM_CORNERS][2] = {{{rows}}};\n"
 
 
+GUIDANCE_C_FILES = ("guidance.h", "guidance_weights.c", "guidance.c")
+
+
 def generate_c(m: FoldedPolicy, meta: dict, prov: dict | None = None) -> dict[str, str]:
     if m.n_in != len(INPUT_NAMES) or m.n_out != 1:
         raise ExportError(f"the guidance network must map {len(INPUT_NAMES)} inputs to V; this one maps "
@@ -318,7 +321,7 @@ def sample_states(meta: dict, n: int, seed: int = 0) -> np.ndarray:
 
 def export_guidance(directory, c_dir, check: int = 10_000) -> dict:
     """Fold, generate, check (ONNX vs torch; host C vs onnxruntime on `check` inputs), then write."""
-
+    check_c_dir(c_dir, GUIDANCE_C_FILES)          # refused before the work, not after
     net, meta = load_value_net(directory)
     folded = fold_value_net(net, float(meta["dbar_max"]), float(meta["config"]["gravity_m_s2"]))
     prov = {"guidance build": Path(directory).resolve().name, "scene": meta["scene"]["name"],

@@ -19,7 +19,7 @@ from crazy_safegil.export import ExportError
 from crazy_safegil.export.cgen import generate_c
 from crazy_safegil.export.fold import FoldedPolicy, fold
 from crazy_safegil.export.onnx_io import to_onnx_bytes
-from crazy_safegil.files import atomic_write_bytes
+from crazy_safegil.files import atomic_write_bytes, check_output_file, check_output_place, record_output
 from crazy_safegil.train.policy import load_run
 
 C_FILES = ("policy.h", "policy_weights.c", "policy.c")
@@ -54,10 +54,22 @@ def check_onnx(model, policy: FoldedPolicy, onnx_bytes: bytes, n: int = 2000) ->
     return float(np.abs(got - ref).max())
 
 
-def write_c_dir(c_dir: Path, files: dict[str, str]) -> None:
+def check_c_dir(c_dir, names, flag: str = "--c") -> Path:
+    """Where the C files `names` may go (before any work): a new folder, or an existing one (e.g.
+    firmware_policy/src) whose files of those names, if any, were generated here; never a file, a
+    link, nor a place crazy_safegil/files.py refuses (inside a dataset, `.`, home)."""
     c_dir = Path(c_dir)
+    check_output_place(c_dir, flag)
     if c_dir.exists() and not c_dir.is_dir():
-        raise ExportError(f"--c {c_dir} is a file; give a directory")
+        raise ExportError(f"{flag} {c_dir} is a file; give a directory")
+    for name in names:
+        if (c_dir / name).exists() or (c_dir / name).is_symlink():
+            check_output_file(c_dir / name, True, flag, "generated C file")
+    return c_dir
+
+
+def write_c_dir(c_dir: Path, files: dict[str, str]) -> None:
+    c_dir = check_c_dir(c_dir, list(files))
     if not c_dir.exists():
         c_dir.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{c_dir.name}.", dir=c_dir.parent))
@@ -68,6 +80,7 @@ def write_c_dir(c_dir: Path, files: dict[str, str]) -> None:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        record_output(c_dir)              # a C folder inside another output is part of it
         return
     for name, text in files.items():          # an existing folder (e.g. firmware_policy/src): file by file
         atomic_write_bytes(c_dir / name, text.encode())
@@ -79,6 +92,10 @@ def export_model(model, features, onnx_path=None, c_dir=None, meta: dict | None 
         raise ExportError("nothing to write: give --onnx FILE.onnx and/or --c DIR")
     if onnx_path is not None and Path(onnx_path).is_dir():
         raise ExportError(f"--onnx {onnx_path} is a directory; give a file name like out/policy.onnx")
+    if onnx_path is not None:
+        check_output_file(onnx_path, True, "--onnx", "ONNX model")
+    if c_dir is not None:
+        check_c_dir(c_dir, C_FILES)
     policy = fold(model, features)
     files = generate_c(policy, meta)
     onnx_bytes = to_onnx_bytes(policy)

@@ -25,7 +25,7 @@ import torch
 
 from crazy_safegil import __version__
 from crazy_safegil.course.scene import Scene
-from crazy_safegil.files import check_replaceable, publish_dir
+from crazy_safegil.files import check_output_place, check_replaceable, publish_dir
 from crazy_safegil.guidance import distill, problem
 from crazy_safegil.guidance.network import ValueAndGradient, ValueNet
 from crazy_safegil.guidance.runtime import (
@@ -91,10 +91,7 @@ def mode_agreement(runtime_dir: Path, vf: ValueFunction, dbar_max: float, n: int
     return same / n
 
 
-def _is_build(d: Path) -> bool:
-    """A folder `build` made: its metadata beside nothing but build files (and the default plot)."""
-    made = {GRID_FILE, WEIGHTS_FILE, MODEL_FILE, META_FILE, "slices.png"}
-    return (d / META_FILE).is_file() and all(p.name in made for p in d.iterdir())
+BUILD_KIND = "guidance model"     # the output marker's kind (crazy_safegil/files.py)
 
 
 def _solved_grid(scene, cfg, settings, device, progress, grid_cache, numerics) -> ValueFunction:
@@ -123,14 +120,16 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
     out = Path(out)
     numerics = {k: v for k, v in asdict(settings).items() if k != "compile"}
     key = problem.problem_hash(scene, cfg) + ":" + json.dumps([dcfg.to_dict(), numerics], sort_keys=True)
-    check_replaceable(out, _is_build, "guidance model")
+    out = check_output_place(out)
     if out.exists() and not force:
         try:
             meta = load_meta(out)
             if meta.get("build_key") == key:
-                return meta
+                return meta               # up to date: nothing is written
         except Exception:  # noqa: BLE001 - anything unreadable is rebuilt
             pass
+    # A rebuild replaces a guidance model this command made, never anything else at --out.
+    check_replaceable(out, BUILD_KIND)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
     try:
@@ -158,7 +157,7 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
         meta["metrics"]["mode_agreement"] = mode_agreement(tmp, vf.to("cpu"), cfg.dbar_max,
                                                            n=max(200, dcfg.eval_samples // 25), v_trust=cfg.v_trust_m_s)
         (tmp / META_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-        publish_dir(tmp, out)
+        publish_dir(tmp, out, BUILD_KIND)
         return meta
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

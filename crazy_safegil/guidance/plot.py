@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crazy_safegil.files import save_figure
+from crazy_safegil.files import figure_path, save_figure
 
 
 def plot_slices(directory: str | Path, out: str | Path | None = None, dbar: float = 0.3,
@@ -20,6 +20,7 @@ def plot_slices(directory: str | Path, out: str | Path | None = None, dbar: floa
     from crazy_safegil.reach import io as reach_io
 
     d = Path(directory)
+    out = figure_path(out if out else d / "slices.png")        # refused before the work, not after
     rt = GuidanceRuntime(d)
     vf = reach_io.load(d / GRID_FILE)
     scene = rt.meta["scene"]
@@ -49,7 +50,6 @@ def plot_slices(directory: str | Path, out: str | Path | None = None, dbar: floa
     dpitch = d_net[:, 1].reshape(gx.shape)[sub]
     droll = d_net[:, 0].reshape(gx.shape)[sub]
     axes[1].quiver(gx[sub], gy[sub], dpitch, -droll, color="k", width=0.003)
-    out = Path(out) if out else d / "slices.png"
     fig.set_dpi(110)
     out = save_figure(fig, out)
     plt.close(fig)

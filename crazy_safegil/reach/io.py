@@ -13,6 +13,7 @@ Loading checks every one of these and raises UserError saying what is wrong.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 import zipfile
@@ -23,6 +24,7 @@ import torch
 
 from crazy_safegil import __version__
 from crazy_safegil.errors import UserError
+from crazy_safegil.files import atomic_write_bytes
 from crazy_safegil.reach.grid import Grid
 from crazy_safegil.reach.query import ValueFunction
 from crazy_safegil.reach.systems import make_system
@@ -66,11 +68,9 @@ def save(path: str | Path, vf: ValueFunction) -> Path:
         "dbar": np.asarray(vf.levels, dtype=np.float64),
         "meta": np.asarray(json.dumps(_json_safe(meta), sort_keys=True)),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "wb") as fh:   # a file handle, so numpy does not append another .npz
-        np.savez(fh, **arrays)
-    tmp.replace(path)
+    buf = io.BytesIO()            # a file handle, so numpy does not append another .npz
+    np.savez(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())        # never through a link, never half a file
     return path
 
 

@@ -14,7 +14,7 @@ import torch
 
 from crazy_safegil import validate
 from crazy_safegil.errors import UserError
-from crazy_safegil.files import save_figure
+from crazy_safegil.files import figure_path, save_figure
 from crazy_safegil.reach import sets
 from crazy_safegil.reach.query import ValueFunction
 
@@ -58,6 +58,7 @@ def plot_slice(vf: ValueFunction, slices: dict[str, float], dbar: float, out: st
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    out = figure_path(out)                 # refused before the work, not after
     names, g = vf.system.state_names, vf.grid
     free = [i for i, n in enumerate(names) if n not in slices]
     if len(free) != 2:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crazy_safegil.files import atomic_write_bytes
+from crazy_safegil.files import MADE_BY, atomic_write_bytes, check_output_file
 
 COLORS = {"bc": "tab:blue", "safegil": "tab:orange", "gaussian": "tab:green", "uniform": "tab:purple",
           "dart": "tab:brown", "dagger": "tab:gray", "safegil+dagger": "tab:red", "bc+filter": "tab:cyan",
@@ -102,7 +102,8 @@ def markdown(result: dict, command: str) -> str:
         for r in per:
             lines.append(f"| {r['dmax']:g} | {r['demos']} | {_ci(r, 'collision_rate')} | {_ci(r, 'goal_rate')} | "
                          f"{_ci(r, 'cost', digits)} |")
-    lines += ["", "Noise magnitudes: " + "; ".join(f"{k}: {v}" for k, v in cfg["noise"].items()), ""]
+    lines += ["", "Noise magnitudes: " + "; ".join(f"{k}: {v}" for k, v in cfg["noise"].items()), "",
+              f"<!-- written by {MADE_BY} -->", ""]         # files.made_here: a rerun may replace it
     return "\n".join(lines)
 
 
@@ -243,11 +244,19 @@ def _save(fig, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def check_out(out: str | Path) -> Path:
+    """Where write() may put results.json and the .md beside it: new files, or ones a study wrote
+    (crazy_safegil/files.py check_output_file). Call it before the study runs."""
+    out = check_output_file(out, True, "--out", "study result")
+    check_output_file(out.parent / (out.stem + ".md"), True, "--out", "study report")
+    return out
+
+
 def write(result: dict, out: Path, command: str) -> list[Path]:
     """results.json, results.md and the summary figures beside them; each file is written
     to a temporary name and renamed, so an interrupted run leaves no half-written file."""
     out = Path(out)
-    atomic_write_bytes(out, json.dumps(result, indent=1, default=float).encode())
+    atomic_write_bytes(out, json.dumps({"made_by": MADE_BY, **result}, indent=1, default=float).encode())
     d = out.parent
     files = [out]
     md = d / (out.stem + ".md")

@@ -47,7 +47,7 @@ from crazy_safegil.dataset.observation import (
     source_index,
 )
 from crazy_safegil.errors import UserError
-from crazy_safegil.files import check_replaceable, publish_dir
+from crazy_safegil.files import check_output_dir, publish_dir
 
 ACTIVATIONS = ("tanh", "relu")
 
@@ -351,11 +351,7 @@ def plot_curves(hist: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _is_run(d: Path) -> bool:
-    try:
-        return json.loads((d / CONFIG_FILE).read_text()).get("format") == "crazy_safegil.policy/1"
-    except (OSError, ValueError, AttributeError):
-        return False
+RUN_KIND = "training run"        # the output marker's kind (crazy_safegil/files.py)
 
 
 class TrainJob(NamedTuple):
@@ -400,10 +396,11 @@ def _check_out(dirs, out_dir, overwrite: bool) -> Path:
         a, b = Path(d).resolve(), out.resolve()
         if a == b or b in a.parents or a in b.parents:
             raise TrainError(f"--out {out} overlaps the input dataset {d}; write the run somewhere else")
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise TrainError(f"{out} exists and is not empty; choose another --out or pass --overwrite")
-    # --overwrite replaces a training run, never anything else that sits at --out.
-    check_replaceable(out, _is_run, "training run")
+    # --overwrite replaces a training run this command made, never anything else that sits at --out.
+    try:
+        out = check_output_dir(out, RUN_KIND, overwrite)
+    except UserError as exc:
+        raise TrainError(str(exc)) from None
     return out
 
 
@@ -432,7 +429,7 @@ def _write_run(dirs, out: Path, cfg: TrainConfig, demos: Demonstrations, model: 
         (tmp / CONFIG_FILE).write_text(json.dumps(config, indent=2, allow_nan=False) + "\n")
         if plot:
             plot_curves(hist, tmp / CURVES_FILE)
-        publish_dir(tmp, out)
+        publish_dir(tmp, out, RUN_KIND)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
