@@ -123,16 +123,23 @@ class _Model:
     config: BCConfig
     policy: BCPolicy
     St: torch.Tensor             # training states [n, in] (raw: the final loss goes through the policy)
-    At_n: torch.Tensor           # training actions, normalised
-    Xt: torch.Tensor             # training states, normalised
-    Xv: torch.Tensor
-    Av_n: torch.Tensor
+    X: torch.Tensor              # normalised states: the n_train training rows, then the validation rows
+    A_n: torch.Tensor            # normalised actions, the same rows
+    n_train: int
     n_val: int
     history: list = field(default_factory=list)
     best: float = math.inf
     best_step: int = 0
     best_params: list | None = None
     loss_val: float | None = None
+
+    @property
+    def Xt(self) -> torch.Tensor:
+        return self.X[:self.n_train]
+
+    @property
+    def At_n(self) -> torch.Tensor:
+        return self.A_n[:self.n_train]
 
 
 def _prepare(p: BCProblem) -> _Model:
@@ -153,8 +160,8 @@ def _prepare(p: BCProblem) -> _Model:
     # normalisation from the training part only; a constant input keeps std 1
     pol.in_mean.copy_(St.mean(0)); pol.in_std.copy_(torch.where(St.std(0) > 1e-6, St.std(0), torch.ones(())))
     pol.out_mean.copy_(At.mean(0)); pol.out_std.copy_(torch.where(At.std(0) > 1e-6, At.std(0), torch.ones(())))
-    return _Model(config, pol, St, (At - pol.out_mean) / pol.out_std, (St - pol.in_mean) / pol.in_std,
-                  (Sv - pol.in_mean) / pol.in_std, (Av - pol.out_mean) / pol.out_std, int(va.sum()))
+    return _Model(config, pol, St, (torch.cat([St, Sv]) - pol.in_mean) / pol.in_std,
+                  (torch.cat([At, Av]) - pol.out_mean) / pol.out_std, int(tr.sum()), int(va.sum()))
 
 
 _BETA1, _BETA2, _EPS = 0.9, 0.999, 1e-8     # torch.optim.Adam's defaults
@@ -211,12 +218,51 @@ def _mlp(x, params, activation: str):
     return x
 
 
+@torch.no_grad()
+def _loss_grad(flat, xb, yb, layout, activation: str) -> torch.Tensor:
+    """The gradient [M, P] of the sum over models of each model's minibatch MSE, by hand (autograd's
+    graph bookkeeping cost as much as the arithmetic for these small layers)."""
+    params = layout.views(flat)
+    n = len(params) // 2
+    fold = activation == "tanh"
+    hs, x = [xb], xb
+    for i in range(n):                       # _mlp, keeping each layer's output
+        W, b = params[2 * i], params[2 * i + 1]
+        if fold and i > 0:
+            b, W = b - W.sum(-2, keepdim=True), W * 2
+        if fold and i < n - 1:
+            b, W = b * 2, W * 2
+        x = torch.baddbmm(b, x, W)
+        if i < n - 1:
+            x = torch.sigmoid_(x) if fold else _HIDDEN_ACTIVATIONS[activation](x)
+            hs.append(x)
+    delta = (x - yb).mul_(2.0 / (yb.shape[1] * yb.shape[2]))      # d(mean squared error)/d(output)
+    grads = [None] * (2 * n)
+    for i in range(n - 1, -1, -1):
+        inp = hs[i]
+        db = delta.sum(1, keepdim=True)
+        dW = torch.bmm(inp.transpose(1, 2), delta)
+        if fold and i > 0:                   # inp is s = (h + 1) / 2: h^T delta = 2 s^T delta - sum delta
+            dW = dW.mul_(2).sub_(db)
+        grads[2 * i], grads[2 * i + 1] = dW, db
+        if i > 0:
+            g = torch.bmm(delta, params[2 * i].transpose(1, 2))
+            if fold:                         # tanh' = 1 - h^2 = 4 s (1 - s)
+                delta = g.mul_(inp).mul_(1 - inp).mul_(4)
+            elif activation == "relu":
+                delta = g.mul_(inp > 0)
+            else:                            # elu (alpha 1): 1 where positive, elu + 1 elsewhere
+                delta = g.mul_(torch.where(inp > 0, 1.0, inp + 1))
+    return torch.cat([t.reshape(flat.shape[0], -1) for t in grads], 1)
+
+
 def _evaluate(m: _Model, step: int, flat_m: torch.Tensor, layout: _Layout, act: str) -> None:
     """train_bc's periodic check: losses on the whole splits; the best validation loss's weights kept."""
     params = layout.views(flat_m)
     with torch.no_grad():
-        tl = float(((_mlp(m.Xt, params, act) - m.At_n) ** 2).mean())
-        vl = float(((_mlp(m.Xv, params, act) - m.Av_n) ** 2).mean()) if m.n_val else tl
+        err = (_mlp(m.X, params, act) - m.A_n) ** 2         # both splits in one pass
+        tl = float(err[:m.n_train].mean())
+        vl = float(err[m.n_train:].mean()) if m.n_val else tl
     m.history.append((step, tl, vl if m.n_val else None))
     if vl < m.best:
         m.best, m.best_step, m.best_params = vl, step, flat_m.clone()
@@ -253,10 +299,7 @@ def _train_group(models: list[_Model], batch: int, on_step) -> None:
         idx = draws[:, k].reshape(-1)
         xb = X.index_select(0, idx).view(len(alive), batch, -1)
         yb = Y.index_select(0, idx).view(len(alive), batch, -1)
-        flat.requires_grad_(True)
-        loss = ((_mlp(xb, layout.views(flat), act) - yb) ** 2).mean((1, 2)).sum()  # each model its own gradient
-        (grad,) = torch.autograd.grad(loss, flat)
-        flat.requires_grad_(False)
+        grad = _loss_grad(flat, xb, yb, layout, act)
         a = np.asarray(alive)
         # CosineAnnealingLR(T_max=steps, eta_min=lr_final): this step's lr is the one after step-1 steps
         lr = lr1[a] + (lr0[a] - lr1[a]) * (1 + np.cos(math.pi * (step - 1) / steps[a])) / 2
