@@ -5,6 +5,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 
 from crazy_safegil.train.bc import BCConfig, BCPolicy, BCProblem, train_bc, train_bc_many
@@ -55,14 +56,16 @@ def test_seeded_and_initialised_as_a_fresh_policy():
         torch.testing.assert_close(pol.net.state_dict()[k], v, atol=1e-12, rtol=0)
 
 
-def test_adam_and_schedule_are_torchs():
-    # the reference: torch.optim.Adam (L2 weight decay) with CosineAnnealingLR on the same minibatches
+@pytest.mark.parametrize("activation", ["tanh", "relu", "elu"])
+def test_adam_and_schedule_are_torchs(activation):
+    # the reference: torch's modules, autograd, torch.optim.Adam (L2 weight decay) and
+    # CosineAnnealingLR on the same minibatches
     p = _problem(300, 4, 25, weight_decay=0.05)
-    p = BCProblem(p.states, p.actions, replace(p.config, val_fraction=0.0, eval_every=25))
+    p = BCProblem(p.states, p.actions, replace(p.config, val_fraction=0.0, eval_every=25, activation=activation))
     pol, _ = train_bc_many([p])[0]
     cfg = p.config
     torch.manual_seed(cfg.seed)
-    ref = BCPolicy(5, 2, cfg.hidden)
+    ref = BCPolicy(5, 2, cfg.hidden, activation)
     S = torch.tensor(p.states, dtype=torch.float32); A = torch.tensor(p.actions, dtype=torch.float32)
     ref.in_mean.copy_(S.mean(0)); ref.in_std.copy_(S.std(0)); ref.out_mean.copy_(A.mean(0)); ref.out_std.copy_(A.std(0))
     An = (A - ref.out_mean) / ref.out_std
