@@ -36,17 +36,7 @@ def number(value, name: str, lo: float | None = None, hi: float | None = None, *
 
 
 def integer(value, name: str, lo: int | None = None, hi: int | None = None) -> int:
-    """`value` as an int within [lo, hi], else UserError. A string is read as an int ("12") or as a
-    float with no fraction ("1e3"), so "1e20" is refused for its size, not as unreadable."""
-    if isinstance(value, str):
-        text = value.strip()
-        try:
-            value = int(text)
-        except ValueError:
-            try:
-                value = float(text)
-            except ValueError:
-                raise UserError(f"{name} must be a whole number, got {text!r}") from None
+    """`value` as an int within [lo, hi], else UserError."""
     if isinstance(value, bool) or not isinstance(value, int):
         if isinstance(value, float) and value.is_integer():
             value = int(value)
@@ -91,9 +81,22 @@ def _option(check, kind: str, rng: tuple):
     return parse
 
 
+def _int_text(text: str, name: str):
+    """An int ("12") or a float with no fraction ("1e3"), so that "1e20" is refused for its size, not
+    as unreadable; else UserError."""
+    text = text.strip()
+    try:
+        return int(text)
+    except ValueError:
+        try:
+            return float(text)
+        except ValueError:
+            raise UserError(f"{name} must be a whole number, got {text!r}") from None
+
+
 def arg_int(lo: int, hi: int):
     """An option's type: a whole number in [lo, hi] (both ends stated: no option is unbounded)."""
-    return _option(lambda t: integer(t, "the value", lo, hi), "integer", (lo, hi))
+    return _option(lambda t: integer(_int_text(t, "the value"), "the value", lo, hi), "integer", (lo, hi))
 
 
 def arg_float(lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False, unit: str = ""):
@@ -117,9 +120,10 @@ def numbers(text: str, name: str, lo: float, hi: float, *, count: int | None = N
         raise UserError(f"{name} is empty; give {kind}")
     if count is not None and len(items) != count:
         raise UserError(f"{name} takes {count} {kind}, got {text!r}")
-    check = integer if integers else number
-    return [check(t, f"each of {name}", lo, hi) if integers else check(t, f"each of {name}", lo, hi, unit=unit)
-            for t in items]
+    what = f"each of {name}"
+    if integers:
+        return [integer(_int_text(t, what), what, lo, hi) for t in items]
+    return [number(t, what, lo, hi, unit=unit) for t in items]
 
 
 # --- JSON files -----------------------------------------------------------------------------------

@@ -58,18 +58,24 @@ class Mapping:
         p = Path(path)
         if not p.exists() and p.parent == Path(".") and (MAPPINGS_DIR / f"{p.name}.json").is_file():
             p = MAPPINGS_DIR / f"{p.name}.json"
-        try:
-            data = json.loads(p.read_text())
-        except FileNotFoundError:
+        if not p.exists():
             shipped = ", ".join(sorted(f.stem for f in MAPPINGS_DIR.glob("*.json")))
-            raise UserError(f"mapping file {p} not found (shipped mappings: {shipped})") from None
-        except json.JSONDecodeError as exc:
-            raise UserError(f"mapping file {p} is not valid JSON ({exc.msg} at line {exc.lineno})") from None
+            raise UserError(f"mapping file {p} not found (shipped mappings: {shipped})")
+        data = validate.load_json(p, f"mapping file {p}")
         data = {k: v for k, v in data.items() if not k.startswith("_")}
         known = {f.name for f in fields(Mapping)}
         unknown = set(data) - known
         if unknown:
             raise UserError(f"mapping file {p}: unknown key {sorted(unknown)[0]!r}; known: {', '.join(sorted(known))}")
+        defaults = Mapping()
+        for key, value in data.items():
+            want = type(getattr(defaults, key))
+            # bool is an int to Python; an axis of `true` or an invert of 1 is a mistake here.
+            if want is float and isinstance(value, int) and not isinstance(value, bool):
+                continue
+            if type(value) is not want:
+                raise UserError(f"mapping file {p}: {key!r} must be a JSON "
+                                f"{_JSON_TYPE[want]}, got {json.dumps(value)[:40]}")
         bad = set(data.get("buttons", {})) - set(BUTTON_ACTIONS)
         if bad:
             raise UserError(f"mapping file {p}: unknown button action {sorted(bad)[0]!r}; "
@@ -78,6 +84,9 @@ class Mapping:
             return Mapping(**{**data, "buttons": {**Mapping().buttons, **data.get("buttons", {})}})
         except (TypeError, UserError) as exc:
             raise UserError(f"mapping file {p}: {exc}") from None
+
+
+_JSON_TYPE = {bool: "true or false", int: "whole number", float: "number", dict: "object"}
 
 
 def shape_axis(value: float, dead_band: float, expo: float) -> float:

@@ -102,7 +102,9 @@ def test_known_exceptions_still_exist():
 def test_the_simulator_knows_only_the_course():
     for a, b in edges():
         if a.startswith("crazy_safegil.sim"):
-            assert b.startswith(("crazy_safegil.sim", "crazy_safegil.course")), f"{a} imports {b}"
+            # validate.py is the one range check of every number (issue 30): generic, no SAFE-GIL.
+            assert b.startswith(("crazy_safegil.sim", "crazy_safegil.course")) or b == "crazy_safegil.validate", \
+                f"{a} imports {b}"
 
 
 def test_the_check_sees_an_arrow_against_the_flow(tmp_path):

@@ -11,12 +11,12 @@ by path (`--scene course.json`).
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from crazy_safegil import validate
 from crazy_safegil.errors import UserError
 from crazy_safegil.reach import sets
 from crazy_safegil.reach.grid import Grid
@@ -77,11 +77,7 @@ def domain_from_dict(d: dict, where: str = "scene") -> Domain:
 
 
 def _load_json(text: str, where: str) -> Domain:
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{where}: not valid JSON ({exc})") from None
-    return domain_from_dict(d, where)
+    return domain_from_dict(validate.parse_json(text, where, kind=None), where)
 
 
 def _builtin() -> dict[tuple[str, str], Domain]:
@@ -114,7 +110,7 @@ def get_domain(system: str, name: str) -> Domain:
         if not path.is_file():
             raise UserError(f"scene file {name!r} not found; give a built-in scene "
                             f"({', '.join(builtin_names(system)) or 'none for ' + system}) or a JSON file")
-        scene = _load_json(path.read_text(), str(path))
+        scene = domain_from_dict(validate.load_json(path, str(path), kind=None), str(path))
     elif (system, name) == ("dubins", "paper"):
         text = resources.files("crazy_safegil").joinpath("course/dubins_paper.json").read_text()
         scene = _load_json(text, "dubins_paper.json")

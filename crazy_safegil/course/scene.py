@@ -13,6 +13,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from crazy_safegil import validate
 from crazy_safegil.course.body import DRONE_RADIUS_M
 from crazy_safegil.errors import UserError
 
@@ -25,6 +26,9 @@ _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,63}")
 # area, so the arena is bounded (50 m x 50 m is 1e6 route cells, seconds to plan).
 MAX_ARENA_SIDE_M = 50.0
 MAX_CEILING_M = 10.0
+# Room above the drone's top at flight height: the takeoff's overshoot and the height hold's error.
+# With less, every episode ends in a ceiling strike (code CEILING: z + radius > ceiling).
+CEILING_HEADROOM_M = 0.2
 
 
 class SceneError(UserError):
@@ -102,6 +106,11 @@ class Scene:
         fh = _num(d, "flight_height_m")
         if not 0.0 < fh < ceiling:
             raise SceneError(f"scene field 'flight_height_m' ({fh}) must lie between 0 and ceiling_m ({ceiling})")
+        if ceiling < fh + DRONE_RADIUS_M + CEILING_HEADROOM_M:
+            raise SceneError(f"scene field 'ceiling_m' ({ceiling}) leaves the drone (radius {DRONE_RADIUS_M} m) at "
+                             f"flight_height_m {fh} less than {CEILING_HEADROOM_M} m of headroom: every flight would "
+                             f"strike it; raise the ceiling to at least "
+                             f"{fh + DRONE_RADIUS_M + CEILING_HEADROOM_M:.2f} m or lower the flight height")
         boxes = {}
         for b in ("start", "goal"):
             blo, bhi = _pair(d, f"{b}_lo_m"), _pair(d, f"{b}_hi_m")
@@ -112,6 +121,10 @@ class Scene:
                                  "must lie inside the arena")
             boxes[b] = (blo, bhi)
         slo, shi = boxes["start"]
+        glo, ghi = boxes["goal"]
+        if slo[0] <= ghi[0] and glo[0] <= shi[0] and slo[1] <= ghi[1] and glo[1] <= shi[1]:
+            raise SceneError(f"scene start box {list(slo)}..{list(shi)} overlaps the goal box "
+                             f"{list(glo)}..{list(ghi)}: an episode starting there would end at once; separate them")
         if min(slo[0] - lo[0], slo[1] - lo[1], hi[0] - shi[0], hi[1] - shi[1]) < DRONE_RADIUS_M:
             raise SceneError(f"scene start box {list(slo)}..{list(shi)} lies within {DRONE_RADIUS_M} m (the drone's "
                              f"radius) of the arena wall: move it inwards")
@@ -193,10 +206,9 @@ def load_scene(name_or_path: str) -> Scene:
     if not path.is_file():
         raise SceneError(f"scene file '{path}' not found: give an existing .json path or one of {', '.join(_BUILTIN)}")
     try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise SceneError(f"scene file '{path}' is not valid JSON ({msg}); fix it or copy {EXAMPLE}") from None
+        d = validate.load_json(path, f"scene file '{path}'", kind=None)
+    except UserError as e:
+        raise SceneError(f"{e}; fix it or copy {EXAMPLE}") from None
     name = None
     if isinstance(d, dict) and "name" not in d:
         name = path.stem

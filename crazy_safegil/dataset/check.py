@@ -16,6 +16,8 @@ import pyarrow.parquet as pq
 
 from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.dataset import schema, store
+from crazy_safegil.errors import UserError
+from crazy_safegil.validate import load_json
 
 MAX_ANGLE_DEG = MAX_TILT_DEG  # no recorded roll/pitch command lies beyond the firmware's tilt limit
 
@@ -198,8 +200,8 @@ def _check_episode_table(root: Path, eps: list[dict], info: dict) -> list[str]:
 
 def _check_stats(root: Path, eps: list[dict]) -> list[str]:
     try:
-        have = json.loads((root / "meta" / "stats.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        have = load_json(root / "meta" / "stats.json", "meta/stats.json")
+    except UserError as exc:
         return [f"meta/stats.json unreadable ({exc})"]
     out = []
     expected = store.dataset_stats(eps) if not any(e.get("stats/index/count") is None for e in eps) else {}

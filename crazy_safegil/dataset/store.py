@@ -38,7 +38,7 @@ import pyarrow as pa
 import pyarrow.compute  # noqa: F401 - else pyarrow imports it inside the first episode's commit: 80 ms
 import pyarrow.parquet as pq
 
-from crazy_safegil import __version__
+from crazy_safegil import __version__, validate
 from crazy_safegil.dataset import schema, stats
 from crazy_safegil.dataset.lock import LOCK_FILE, FolderLock
 from crazy_safegil.errors import UserError
@@ -477,6 +477,66 @@ def recover(root: str | Path, provenance: dict | None = None) -> list[int]:
         return _recover_locked(root, provenance)
 
 
+JOURNAL_FIX = "the journal is damaged: move it out of the dataset's journal/ folder to go on without that episode"
+# What a journal's meta line must hold (begin_episode writes it); "task" is optional.
+JOURNAL_META = {"episode_index": int, "scene": str, "pilot": str, "seed": int, "guided": bool, "dmax": (int, float)}
+_RECORDED = {f.name: f for f in schema.FEATURES}
+
+
+def _read_journal(path: Path) -> tuple[dict | None, list[dict]]:
+    """The meta and frames of an episode's journal, each line checked against what the writer
+    writes (a line of the wrong type or shape is refused in one line: it must not become part of
+    an episode). Only a last line that is not JSON is dropped: the process died writing it."""
+    try:
+        lines = path.read_bytes().decode("utf-8").splitlines()
+    except UnicodeDecodeError:
+        raise DatasetError(f"{path} is not a text file; {JOURNAL_FIX}") from None
+    meta, frames = None, []
+    for n, line in enumerate(lines, 1):
+        where = f"{path} line {n}"
+        try:
+            obj = validate.parse_json(line, where, kind=None)
+        except UserError as exc:
+            if n == len(lines):
+                break                                  # a torn last line: keep what came before
+            raise DatasetError(f"{exc}; {JOURNAL_FIX}") from None
+        if not isinstance(obj, dict):
+            raise DatasetError(f"{where}: a frame must be a JSON object, got {line[:40]!r}; {JOURNAL_FIX}")
+        if "meta" in obj:
+            meta = _journal_meta(obj["meta"], where)
+        else:
+            frames.append(_journal_frame(obj, where))
+    return meta, frames
+
+
+def _journal_meta(meta, where: str) -> dict:
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{where}: 'meta' must be an object; {JOURNAL_FIX}")
+    for key, kind in JOURNAL_META.items():
+        v = meta.get(key)
+        if not isinstance(v, kind) or (kind is int and isinstance(v, bool)):
+            raise DatasetError(f"{where}: meta {key!r} is {'missing' if v is None else f'{v!r}'}, "
+                               f"not a {getattr(kind, '__name__', 'number')}; {JOURNAL_FIX}")
+    if not isinstance(meta.get("task", ""), str):
+        raise DatasetError(f"{where}: meta 'task' must be a string; {JOURNAL_FIX}")
+    return meta
+
+
+def _journal_frame(frame: dict, where: str) -> dict:
+    for key, v in frame.items():
+        f = _RECORDED.get("time.firmware" if key == "timestamp" else key)
+        if f is None:
+            continue                                   # not a column: never read
+        values = v if isinstance(v, list) else [v]
+        ok = len(values) == f.shape[0] and (isinstance(v, list) or f.shape == (1,))
+        ok = ok and all(isinstance(x, (int, float)) and (f.dtype == "bool" or not isinstance(x, bool))
+                        for x in values)
+        if not ok:
+            shape = "a number" if f.shape == (1,) else f"a list of {f.shape[0]} numbers"
+            raise DatasetError(f"{where}: {key!r} must be {shape}, got {json.dumps(v)[:40]}; {JOURNAL_FIX}")
+    return frame
+
+
 def _recover_locked(root: Path, provenance: dict | None = None) -> list[int]:
     jdir = root / "journal"
     if not jdir.is_dir():
@@ -488,16 +548,7 @@ def _recover_locked(root: Path, provenance: dict | None = None) -> list[int]:
         store = _Store(root, [], [], dict(provenance or {}))
     recovered, stale = [], False
     for path in sorted(jdir.glob("episode-*.jsonl")):
-        meta, frames = None, []
-        for line in path.read_text().splitlines():
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError:
-                break                                  # a torn last line: keep what came before
-            if "meta" in obj:
-                meta = obj["meta"]
-            else:
-                frames.append(obj)
+        meta, frames = _read_journal(path)
         if meta is not None and frames and _committed(store.episodes, meta):
             stale = True                  # its commit reached the episode table, then failed (and its undo)
         elif meta is not None and frames:
@@ -581,12 +632,9 @@ def read_info(root: str | Path) -> dict:
     if not path.is_file():
         raise DatasetError(f"{root} is not a dataset (no meta/info.json); record one with `safegil fly --out`")
     try:
-        info = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path} is not valid JSON ({str(exc).splitlines()[0]})") from None
-    if not isinstance(info, dict):
-        raise DatasetError(f"{path} must hold a JSON object, not a {type(info).__name__}; the dataset is damaged")
-    return info
+        return validate.load_json(path)
+    except UserError as exc:
+        raise DatasetError(f"{exc}; the dataset is damaged") from None
 
 
 def read_provenance(root: str | Path) -> dict:
@@ -594,7 +642,11 @@ def read_provenance(root: str | Path) -> dict:
     root = Path(root)
     side = root / SIDECAR_PATH
     if side.is_file():
-        return {k: v for k, v in json.loads(side.read_text()).items() if k not in ("layout", "writer")}
+        try:
+            side_meta = validate.load_json(side)
+        except UserError as exc:
+            raise DatasetError(f"{exc}; the dataset is damaged") from None
+        return {k: v for k, v in side_meta.items() if k not in ("layout", "writer")}
     info = read_info(root)
     return {k: info[k] for k in ("guidance",) if k in info}
 

@@ -26,9 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demos", default=None, metavar="K1,K2,...",
                    help="demonstrations per training scene for the learning curve (default 1,2,3,5,8); the largest "
                         "is collected")
-    p.add_argument("--table-demos", type=int, default=None, metavar="K",
+    p.add_argument("--table-demos", type=validate.arg_int(1, MAX_DEMOS), default=None, metavar="K",
                    help="the demonstration count of the tables (default 5, the paper's Table III; one of --demos)")
-    p.add_argument("--pilots", type=int, default=None, metavar="K",
+    p.add_argument("--pilots", type=validate.arg_int(1, MAX_PILOTS), default=None, metavar="K",
                    help="scripted pilots, each with its own style and demonstrations (default 5); the tables pool "
                         "over them")
     p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=None,

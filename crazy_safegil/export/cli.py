@@ -141,6 +141,10 @@ def run_sim_eval(args) -> int:
 
     scene = load_scene(args.scene)
     out = check_new_file(args.out or f"out/sim_eval/{scene.name}-seed{args.seed_base}.json", args.overwrite)
+    if args.torch_run:      # checked before the C policy is built and flown, not after its flights
+        from crazy_safegil.train.policy import load_run
+
+        model, config = load_run(args.torch_run)
     policy = CPolicy(args.policy_c)
     z = scene.flight_height_m
     res = fly_batch(OnboardPolicyApp(policy, z, args.max_angle), scene, args.trials, args.seed_base, args.max_time,
@@ -148,9 +152,6 @@ def run_sim_eval(args) -> int:
     extra = {"made_by": MADE_BY, "policy_c": str(args.policy_c), "max_angle_deg": args.max_angle,
              "noise_scale": args.noise, "max_time_s": args.max_time}
     if args.torch_run:
-        from crazy_safegil.train.policy import load_run
-
-        model, config = load_run(args.torch_run)
         tres = fly_batch(TorchPolicyApp(model, config["features"], z, args.max_angle), scene, args.trials,
                          args.seed_base, args.max_time, args.noise)
         extra["torch"] = {k: v for k, v in tres.summary().items() if k != "outcome"}

@@ -22,7 +22,6 @@ model's domain is clamped to it (`GuidanceOutput.clamped`, counted).
 """
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -73,11 +72,9 @@ def load_meta(directory: str | Path) -> dict:
         raise GuidanceError(f"{d} holds no guidance model ({META_FILE} missing); "
                             f"build one with `safegil guidance build --scene NAME --out {d}`")
     try:
-        meta = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise GuidanceError(f"{path} is not valid JSON ({exc.msg}); rebuild the guidance model") from None
-    if not isinstance(meta, dict):
-        raise GuidanceError(f"{path} is not a JSON object; rebuild the guidance model")
+        meta = validate.load_json(path)
+    except UserError as exc:
+        raise GuidanceError(f"{exc}; rebuild the guidance model") from None
     for key in ("scene", "scene_hash", "config", "lo", "hi", "dbar_max"):
         if key not in meta:
             raise GuidanceError(f"{path} lacks '{key}'; rebuild the guidance model")

@@ -57,6 +57,11 @@ class TrainError(UserError):
 
 
 # ---------------------------------------------------------------------- model
+# The model's shape limits: what the C exporter and the STM32's RAM can hold is far smaller; these
+# keep a config.json from asking for more memory than any machine has.
+MAX_INPUTS, MAX_LAYERS, MAX_WIDTH = 64, 16, 4096
+
+
 class PolicyMLP(nn.Module):
     """clamp to [in_lo, in_hi] -> BCPolicy (normalise -> MLP -> de-normalise, deg).
 
@@ -72,6 +77,14 @@ class PolicyMLP(nn.Module):
         if activation not in BC_ACTIVATIONS:
             raise TrainError(f"activation {activation!r} not supported; choose from {', '.join(BC_ACTIVATIONS)} "
                              f"(the C exporter takes {', '.join(ACTIVATIONS)})")
+        # Checked before anything is allocated: a run's config.json asking for [3000000, 3000000]
+        # would try 36 TB, and [-1] fails inside torch.
+        validate.integer(n_in, "model inputs (n_in)", 1, MAX_INPUTS)
+        validate.integer(n_out, "model outputs (n_out)", 1, MAX_INPUTS)
+        if not 1 <= len(hidden) <= MAX_LAYERS:
+            raise TrainError(f"the model needs 1 to {MAX_LAYERS} hidden layers, got {len(hidden)}")
+        for h in hidden:
+            validate.integer(h, "a hidden layer width", 1, MAX_WIDTH)
         self.activation = activation
         self.bc = BCPolicy(n_in, n_out, tuple(int(h) for h in hidden), activation)
         self.register_buffer("in_lo", torch.full((n_in,), -1e6))
@@ -190,7 +203,7 @@ class TrainConfig:
         if not self.hidden:
             raise TrainError("--hidden needs at least one layer width, e.g. 32,32,32")
         for h in self.hidden:
-            validate.integer(h, "--hidden width", 1, 4096)
+            validate.integer(h, "--hidden width", 1, MAX_WIDTH)
 
 
 def split_episodes(n_episodes: int, val_frac: float, seed: int) -> tuple[list[int], list[int]]:
@@ -444,12 +457,17 @@ def load_run(run_dir) -> tuple[PolicyMLP, dict]:
         raise TrainError(f"{run} is not a training run (needs {CONFIG_FILE} and {MODEL_FILE}); "
                          f"make one with `safegil train DATA_DIR --out {run}`")
     try:
-        config = json.loads(cpath.read_text())
+        config = validate.load_json(cpath)
         m = config["model"]
+        if not isinstance(m, dict) or not isinstance(m.get("hidden"), list):
+            raise TrainError("'model' must be an object with a 'hidden' list")
         features = parse_features(config["features"])
-        model = PolicyMLP(int(m["n_in"]), tuple(int(h) for h in m["hidden"]), int(m["n_out"]), m["activation"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        model = PolicyMLP(m["n_in"], tuple(m["hidden"]), m["n_out"], m["activation"])
+    except UserError as exc:
         raise TrainError(f"{cpath} is not a valid run config ({exc}); retrain with `safegil train`") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TrainError(f"{cpath} is not a valid run config ({type(exc).__name__}: {exc}); "
+                         "retrain with `safegil train`") from None
     if len(features) != model.n_in:
         raise TrainError(f"{cpath}: {len(features)} features but the model takes {model.n_in} inputs")
     # A policy that reads the ToF memory learned it as it was defined then; fed another one (on
@@ -460,11 +478,14 @@ def load_run(run_dir) -> tuple[PolicyMLP, dict]:
         raise TrainError(f"{run} was trained with another ToF memory ({tofmemory.describe(trained_with)}; "
                          f"this version keeps {tofmemory.describe(tofmemory.definition())}): retrain it "
                          f"with `safegil train`")
+    if mpath.stat().st_size == 0:
+        raise TrainError(f"{mpath} is empty (an interrupted copy?); retrain with `safegil train`")
     try:
         state = torch.load(mpath, map_location="cpu", weights_only=True)
         model.load_state_dict(state)
     except Exception as exc:  # noqa: BLE001 - any failure here is a corrupt or mismatched file
-        raise TrainError(f"{mpath} does not load into the model of {cpath.name} ({str(exc).splitlines()[0]}); "
+        why = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise TrainError(f"{mpath} does not load into the model of {cpath.name} ({why}); "
                          f"retrain with `safegil train`") from None
     model.eval()
     config["features"] = list(features)
