@@ -189,3 +189,18 @@ def test_reach_refuses_a_solve_of_too_many_steps(capsys, tmp_path):
     one_line(capsys, ["reach", "double-integrator", "--scene", "wall", "--grid", "21,21", "--dbar", "0,0.5",
                       "--cfl", "1e-6", "--out", tmp_path / "v.npz"], "time steps")
     assert not (tmp_path / "v.npz").exists()
+
+
+def test_train_on_actions_no_crazyflie_can_fly_fails_before_training(capsys, tmp_path):
+    from crazy_safegil.dataset.store import DatasetWriter
+
+    root = tmp_path / "ds"
+    w = DatasetWriter(root)
+    for e in range(3):
+        w.begin_episode("w22", "scripted", e, False, 0.0)
+        for k in range(20):
+            w.add_frame(**{**frame(k, guided=False), "action": [1e30 if e == 2 else 1.0, 0.0]})
+        w.end_episode("goal")
+    w.close()
+    one_line(capsys, ["train", root, "--out", tmp_path / "run", "--quiet"], "the action reaches 1e+30 deg")
+    assert not (tmp_path / "run").exists()

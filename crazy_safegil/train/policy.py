@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 from crazy_safegil import validate
+from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.dataset import tofmemory
 from crazy_safegil.dataset.observation import (
     DEFAULT_FEATURES,
@@ -144,6 +145,11 @@ def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int |
         state = store.column(table, "observation.state")
         tof = store.column(table, "observation.tof")
         act = store.column(table, "action").astype(np.float32)
+        worst = float(np.nanmax(np.abs(np.where(np.isfinite(act), act, 0.0)), initial=0.0))
+        if worst > MAX_TILT_DEG:
+            # A label no Crazyflie can fly is a damaged recording: refused before any training.
+            raise TrainError(f"{d}: the action reaches {worst:.3g} deg, beyond the {MAX_TILT_DEG:g} deg any "
+                             f"Crazyflie command can lean; `safegil data check {d}` names the episodes")
         ep = store.column(table, "episode_index")
         bad = store.column(table, "flag.crashed").astype(bool) | store.column(table, "flag.link_lost").astype(bool)
         # the ToF memory replays each episode from its first frame, before any frame is dropped
