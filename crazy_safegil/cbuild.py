@@ -22,7 +22,10 @@ from pathlib import Path
 from crazy_safegil.errors import UserError
 
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-O2")
-OBJECT_FLAGS = (*STRICT_FLAGS, "-fPIC", "-c")
+# -funroll-loops: the policy's ToF-memory scans and forward pass run about a quarter faster on the
+# host (an evaluation steps thousands of drones); unrolling reorders no float operation (and there
+# is no -ffast-math), so the host computes what the plain -O2 build computes, bit for bit
+OBJECT_FLAGS = (*STRICT_FLAGS, "-funroll-loops", "-fPIC", "-c")
 LINK_FLAGS = ("-shared", "-fPIC")
 CACHE_ENV = "SAFEGIL_CC_CACHE"
 CACHE_MAX_MB_ENV = "SAFEGIL_CC_CACHE_MAX_MB"

@@ -1,13 +1,19 @@
 """The exported C policies at evaluation scale: the compile cache (crazy_safegil.cbuild) builds
 policy.c once for all runs of an architecture, and many policies fly one batch with one C call per
 step (host.PolicySet through evaluate.SideBySide), each getting bit for bit what it gets alone."""
+import ctypes
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from crazy_safegil import cbuild
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset.observation import DEFAULT_FEATURES, TOF_MAX_M
-from crazy_safegil.export import ExportError
+from crazy_safegil.export import ExportError, host
 from crazy_safegil.export.cgen import generate_c
 from crazy_safegil.export.evaluate import SideBySide, fly_batch, fly_batch_many
 from crazy_safegil.export.fold import FoldedPolicy, Layer
@@ -89,6 +95,19 @@ def test_cache_is_bounded(tmp_path, cache, monkeypatch):
     CPolicy(tmp_path / "p3")                                  # the newest still loads
 
 
+def test_two_processes_fill_one_cache_at_once(tmp_path, cache):
+    dirs = [write(tmp_path, s) for s in range(3)]
+    code = ("import sys; from crazy_safegil.export.host import CPolicy; "
+            "[CPolicy(d).forward([[0.0] * 14]) for d in sys.argv[1:]]")
+    procs = [subprocess.Popen([sys.executable, "-c", code, *map(str, dirs[::step])], stderr=subprocess.PIPE,
+                              text=True) for step in (1, -1)]
+    for proc in procs:
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+    assert len(list((cache / "so").glob("*.so"))) == 3 and len(list((cache / "obj").glob("*.o"))) == 5
+    assert not [p for p in cache.rglob(".*")]                  # no temporary left behind
+
+
 class Other(OnboardPolicyApp):
     """Not a plain app (its own step): flown by itself beside the grouped ones."""
 
@@ -163,12 +182,25 @@ def test_policies_flown_together_get_what_each_gets_alone(tmp_path, cache, monke
         np.testing.assert_array_equal(got.closest_m, want.closest_m)
 
 
-def test_policy_set_answers_rows_as_each_policy_alone_and_skips_the_unasked(tmp_path, cache):
+def plain_build(c_dir, sources, shim, name, error, hint, cc=None):
+    """The build before the cache: one `cc -O2` call for every unit, no other flag."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        (out / "shim.c").write_text(shim)
+        subprocess.run([cc or cbuild.find_cc(), *cbuild.STRICT_FLAGS, "-fPIC", "-shared", "-I", str(c_dir),
+                        *(str(Path(c_dir) / s) for s in sources), str(out / "shim.c"), "-o", str(out / "lib.so")],
+                       check=True)
+        return ctypes.CDLL(str(out / "lib.so"))
+
+
+def test_policy_set_answers_rows_as_each_policy_alone_and_skips_the_unasked(tmp_path, cache, monkeypatch):
     pols = [CPolicy(write(tmp_path, s)) for s in range(3)]
     rng = np.random.default_rng(0)
     n_rows, rows, counts = 11, [0, 4, 7], [3, 2, 4]            # rows 3 and 6 belong to no policy
     ps = PolicySet(pols, rows, counts, n_rows)
-    ref = [CPolicy(write(tmp_path, s, f"ref{s}")) for s in range(3)]
+    with monkeypatch.context() as m:                            # the reference: the plain -O2 build
+        m.setattr(host, "load_shared", plain_build)
+        ref = [CPolicy(write(tmp_path, s, f"ref{s}")) for s in range(3)]
     for step in range(12):
         state = np.column_stack([rng.uniform(0, 3, n_rows), rng.uniform(-1, 1, n_rows), np.full(n_rows, 0.5),
                                  rng.uniform(-0.5, 0.5, (n_rows, 3)), rng.uniform(-5, 5, (n_rows, 3))])
