@@ -43,11 +43,17 @@ def find_cc() -> str:
 
 
 def cache_dir() -> Path:
-    """$SAFEGIL_CC_CACHE, else $XDG_CACHE_HOME/crazy_safegil/cc (default ~/.cache/crazy_safegil/cc)."""
+    """$SAFEGIL_CC_CACHE, else $XDG_CACHE_HOME/crazy_safegil/cc (default ~/.cache/crazy_safegil/cc). An
+    unwritable cache is no error: the build then happens in a temporary folder, as before the cache."""
     env = os.environ.get(CACHE_ENV)
     if env:
         return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = Path.home() / ".cache"
+        except (RuntimeError, KeyError):            # no home directory: a cache per machine boot
+            return Path(tempfile.gettempdir()) / f"crazy_safegil-cc-{os.getuid()}"
     return Path(base) / "crazy_safegil" / "cc"
 
 

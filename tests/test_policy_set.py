@@ -95,6 +95,13 @@ def test_cache_is_bounded(tmp_path, cache, monkeypatch):
     CPolicy(tmp_path / "p3")                                  # the newest still loads
 
 
+def test_an_unusable_cache_builds_as_before(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("not a folder")
+    monkeypatch.setenv(cbuild.CACHE_ENV, str(tmp_path / "file"))
+    assert CPolicy(write(tmp_path, 1)).forward(np.zeros((1, 14))).shape == (1, 2)
+    assert (tmp_path / "file").read_text() == "not a folder"
+
+
 def test_two_processes_fill_one_cache_at_once(tmp_path, cache):
     dirs = [write(tmp_path, s) for s in range(3)]
     code = ("import sys; from crazy_safegil.export.host import CPolicy; "
