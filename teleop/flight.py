@@ -6,6 +6,7 @@ tests goes through `connect()`.
 """
 from __future__ import annotations
 
+import logging
 import threading
 from pathlib import Path
 
@@ -35,9 +36,17 @@ def connect(uri: str, timeout_s: float = CONNECT_TIMEOUT_S,
         except BaseException as exc:  # noqa: BLE001 - reported below
             failure.append(exc)
 
+    # cflib logs a refused link as a warning carrying the driver's traceback text; the LinkError
+    # below says it in one line.
+    cflib_log = logging.getLogger("cflib.crazyflie")
+    level = cflib_log.level
+    cflib_log.setLevel(logging.ERROR)
     t = threading.Thread(target=target, name="cf-connect", daemon=True)
-    t.start()
-    t.join(timeout_s)
+    try:
+        t.start()
+        t.join(timeout_s)
+    finally:
+        cflib_log.setLevel(level)
     if t.is_alive():
         scf.cf.close_link()
         raise LinkError(f"no answer from {uri} within {timeout_s:.0f} s: is the Crazyflie on and in range?")

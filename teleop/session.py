@@ -77,12 +77,12 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
     link.register()
     if header is not None and uri.startswith("sim://"):
         attach(link.get_drone(uri), guidance_onboard, cfg.scene)       # the simulated drone's firmware
+    scf = view_ = hud_ = app = None
     try:
-        scf = connect(uri, cache_dir=toc_cache)
-    except LinkError as exc:
-        raise UserError(str(exc)) from None
-    view_ = hud_ = app = None
-    try:
+        try:
+            scf = connect(uri, cache_dir=toc_cache)
+        except LinkError as exc:     # inside: the folder made for it and its lock go too
+            raise UserError(str(exc)) from None
         # The drone's guidance is checked over the link, before anything is recorded.
         onboard = DroneGuidance(scf.cf, cfg.scene, cfg.dmax, header["dbar_max"], seed=cfg.seed + 1) \
             if header is not None else None
@@ -108,7 +108,8 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
                 shutil.rmtree(out, ignore_errors=True)
         if view_ is not None:
             view_.close()
-        scf.close_link()
+        if scf is not None:
+            scf.close_link()
         if forget_sim and uri.startswith("sim://"):
             link.forget(uri)
     return Session(episodes, app.stats, app.ending)

@@ -204,3 +204,21 @@ def test_train_on_actions_no_crazyflie_can_fly_fails_before_training(capsys, tmp
     w.close()
     one_line(capsys, ["train", root, "--out", tmp_path / "run", "--quiet"], "the action reaches 1e+30 deg")
     assert not (tmp_path / "run").exists()
+
+
+def test_fly_to_a_port_with_nothing_listening(capsys, tmp_path):
+    import logging
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:       # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    root, handlers, level = logging.getLogger(), logging.getLogger().handlers[:], logging.getLogger().level
+    root.handlers.clear()                   # so that fly's basicConfig logs to this test's stderr
+    try:
+        one_line(capsys, ["fly", "--uri", f"udp://127.0.0.1:{port}", "--scene", "w22", "--pilot", "scripted",
+                          "--out", tmp_path / "ds"], "could not connect")
+    finally:
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    assert not (tmp_path / "ds").exists()
