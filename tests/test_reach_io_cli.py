@@ -63,6 +63,7 @@ def _rewrite(src, dst, **changes):
     ({"lo": np.array([5.0, -5.0, -3.0])}, "lo < hi"),
     ({"values": np.full((3, 21, 21, 20), np.nan, np.float32)}, "non-finite"),
     ({"meta": np.array("not json")}, "not valid JSON"),
+    ({"meta": np.array('{"a": ' + "[" * 100_000 + "]" * 100_000 + "}")}, "nested deeper than 32"),
     ({"meta": np.array(json.dumps({"system": "dubins"}))}, "meta lacks"),
     ({"meta": np.array([1, 2])}, "JSON string"),
     ({"values": np.array([{"a": 1}], dtype=object)}, "pickle"),

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crazy_safegil import __version__
+from crazy_safegil import __version__, validate
 from crazy_safegil.errors import UserError
 from crazy_safegil.files import atomic_write_bytes
 from crazy_safegil.reach.grid import Grid
@@ -156,11 +156,9 @@ def load(path: str | Path, device: str | torch.device = "cpu") -> ValueFunction:
         raise _bad(path, f"meta must be a JSON string (0-d unicode array), got dtype {meta_arr.dtype} "
                          f"shape {meta_arr.shape}")
     try:
-        meta = json.loads(str(meta_arr))
-    except json.JSONDecodeError as exc:
-        raise _bad(path, f"meta is not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise _bad(path, "meta must be a JSON object")
+        meta = validate.parse_json(str(meta_arr), "meta")
+    except UserError as exc:
+        raise _bad(path, str(exc)) from None
     missing = [k for k in META_KEYS if k not in meta]
     if missing:
         raise _bad(path, f"meta lacks {', '.join(missing)}")
