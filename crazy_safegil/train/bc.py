@@ -122,7 +122,6 @@ class _Model:
     """A problem made ready: its policy (initialised, normalisation set) and normalised splits."""
     config: BCConfig
     policy: BCPolicy
-    St: torch.Tensor             # training states [n, in] (raw: the final loss goes through the policy)
     X: torch.Tensor              # normalised states: the n_train training rows, then the validation rows
     A_n: torch.Tensor            # normalised actions, the same rows
     n_train: int
@@ -130,7 +129,7 @@ class _Model:
     history: list = field(default_factory=list)
     best: float = math.inf
     best_step: int = 0
-    best_params: list | None = None
+    best_params: torch.Tensor | None = None     # the flat [P] weights of the best check
     loss_val: float | None = None
 
     @property
@@ -160,7 +159,7 @@ def _prepare(p: BCProblem) -> _Model:
     # normalisation from the training part only; a constant input keeps std 1
     pol.in_mean.copy_(St.mean(0)); pol.in_std.copy_(torch.where(St.std(0) > 1e-6, St.std(0), torch.ones(())))
     pol.out_mean.copy_(At.mean(0)); pol.out_std.copy_(torch.where(At.std(0) > 1e-6, At.std(0), torch.ones(())))
-    return _Model(config, pol, St, (torch.cat([St, Sv]) - pol.in_mean) / pol.in_std,
+    return _Model(config, pol, (torch.cat([St, Sv]) - pol.in_mean) / pol.in_std,
                   (torch.cat([At, Av]) - pol.out_mean) / pol.out_std, int(tr.sum()), int(va.sum()))
 
 
@@ -357,10 +356,10 @@ def train_bc_many(problems, on_step=None) -> list[tuple[BCPolicy, TrainReport]]:
             if m.best_params is not None:      # none when every check was NaN: the diverged weights stay
                 _Layout(pol).load(pol, m.best_params)
             with torch.no_grad():
-                tl = float(((pol.normalised(m.St) - m.At_n) ** 2).mean())
+                tl = float(((pol.net(m.Xt) - m.At_n) ** 2).mean())
             pol.eval()
             pol.config = m.config  # type: ignore[attr-defined]
-            out.append((pol, TrainReport(tl, m.loss_val, m.best_step, int(m.St.shape[0]), m.n_val, 0.0,
+            out.append((pol, TrainReport(tl, m.loss_val, m.best_step, m.n_train, m.n_val, 0.0,
                                          m.history)))
     finally:
         torch.set_num_threads(old_threads)
