@@ -111,10 +111,50 @@ class FlyConfig:
         self.low_battery_s = validate.number(self.low_battery_s, "low_battery_s", 0.0, 60.0, unit="s")
 
 
+# Steps of loop timing kept (the most recent): 21.8 min at 100 Hz, 1 MB per measurement.
+LOOP_STATS_STEPS = 1 << 17
+
+
+class RecentSteps:
+    """The latest LOOP_STATS_STEPS values of a per-step measurement in one fixed array: a list of
+    every step's float grew by 32 bytes a step (0.1 MB an episode with the period and the CPU time),
+    without end over a long session. Indexes and slices (and numpy, through __array__) see the kept
+    values, oldest first; `count` is every value ever appended."""
+
+    def __init__(self, capacity: int = LOOP_STATS_STEPS):
+        self._a = np.empty(capacity, dtype=np.float64)
+        self.count = 0
+
+    def append(self, value: float) -> None:
+        self._a[self.count % len(self._a)] = value
+        self.count += 1
+
+    def __len__(self) -> int:
+        return min(self.count, len(self._a))
+
+    def values(self) -> np.ndarray:
+        n, cap = len(self), len(self._a)
+        if self.count <= cap:
+            return self._a[:n].copy()
+        i = self.count % cap
+        return np.concatenate([self._a[i:], self._a[:i]])
+
+    def __getitem__(self, index):
+        if isinstance(index, int):             # the loop's own read of the last value: no copy
+            n = len(self)
+            if not -n <= index < n:
+                raise IndexError("step index out of range")
+            return float(self._a[(self.count - n + index % n) % len(self._a)])
+        return self.values()[index]
+
+    def __array__(self, dtype=None, copy=None):
+        return self.values() if dtype is None else self.values().astype(dtype)
+
+
 @dataclass
 class LoopStats:
-    periods_s: list[float] = field(default_factory=list)
-    cpu_s: list[float] = field(default_factory=list)
+    periods_s: RecentSteps = field(default_factory=RecentSteps)
+    cpu_s: RecentSteps = field(default_factory=RecentSteps)
     overruns: int = 0
 
 

@@ -320,15 +320,29 @@ def _stats_columns(ep_stats: dict[str, dict[str, np.ndarray]]) -> dict[str, list
     return {f"stats/{f}/{k}": v.tolist() for f, d in ep_stats.items() for k, v in d.items()}
 
 
+def _meta_key(row: dict) -> tuple[int, int]:
+    return row["meta/episodes/chunk_index"], row["meta/episodes/file_index"]
+
+
+def _slim(row: dict) -> dict:
+    """An episode-table row without its stats/* columns (kept in the arrow tables)."""
+    return {k: v for k, v in row.items() if not k.startswith("stats/")}
+
+
 class _Store:
     """What the metadata is written from: the episode table (with its statistics), the tasks,
     the provenance, and the dataset's running statistics (aggregated one episode at a time, as
     LeRobot does, so that an episode's end costs the same in the first and the 1000th)."""
 
     def __init__(self, root: Path, episodes: list[dict], tasks: list[str], provenance: dict):
-        self.root, self.episodes, self.tasks, self.provenance = root, episodes, tasks, provenance
+        self.root, self.tasks, self.provenance = root, tasks, provenance
         self.totals = _aggregate_episodes(episodes)
-        self._tables: dict[tuple[int, int], pa.Table] = {}
+        # The episode table as arrow tables, one per file (~3 KB an episode); the rows in Python only
+        # without their statistics, which as Python floats took ~40 KB an episode: a long session
+        # (or an append to a large dataset) grew by that, without end.
+        self._tables: dict[tuple[int, int], pa.Table] = {
+            key: self._file_table(key, episodes) for key in sorted({_meta_key(e) for e in episodes})}
+        self.episodes = [_slim(e) for e in episodes]
 
     @classmethod
     def load(cls, root: Path) -> "_Store":
@@ -347,7 +361,7 @@ class _Store:
         data_path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         mchunk, mfile = _meta_file(index)
         key = (mchunk, mfile)
-        before = (list(self.episodes), dict(self.totals))
+        before = (list(self.episodes), dict(self.totals), self._tables.get(key))
         try:
             self._commit(meta, frames, outcome, status, pause, index, task, start, table, data_path, key)
         except (OSError, UserError):      # a full disk, a read-only folder, a planted link
@@ -361,7 +375,7 @@ class _Store:
         still reads: a table row never points at a removed file; the journal (kept) is recovered
         once (_recover_locked knows an episode already in the table)."""
         self.episodes, self.totals, self.tasks = before[0], before[1], tasks
-        table = self._file_table(key, self.episodes)
+        table = before[2] if before[2] is not None else self._file_table(key, [])
         self._tables.pop(key, None)
         table_path = self.root / EPISODES_PATH.format(chunk_index=key[0], file_index=key[1])
         try:
@@ -392,14 +406,16 @@ class _Store:
             self.totals[name] = stats.aggregate([self.totals[name], d]) if name in self.totals else d
         # The episode table's file of this episode, kept as an arrow table and grown by one row.
         pause()
-        before = self._tables[key] if key in self._tables else self._file_table(key, self.episodes[:-1])
+        before = self._tables[key] if key in self._tables else self._file_table(key, [])
         self._tables[key] = pa.concat_tables([before, pa.Table.from_pylist([row], schema=schema.EPISODE_SCHEMA)]
                                              ).combine_chunks()
+        self.episodes[-1] = _slim(row)
         self.write_meta(only_file=key, pause=pause)
 
     @staticmethod
     def _file_table(key: tuple[int, int], episodes: list[dict]) -> pa.Table:
-        rows = [e for e in episodes if (e["meta/episodes/chunk_index"], e["meta/episodes/file_index"]) == key]
+        """The table file `key` of full rows (with their statistics)."""
+        rows = [e for e in episodes if _meta_key(e) == key]
         return pa.Table.from_pylist(rows, schema=schema.EPISODE_SCHEMA)
 
     def write_meta(self, only_file: tuple[int, int] | None = None, pause: Callable[[], None] = _no_pause) -> None:
@@ -408,8 +424,7 @@ class _Store:
         if only_file is not None:
             tables = {only_file: self._tables[only_file]} if only_file in self._tables else {}
         else:
-            keys = {(e["meta/episodes/chunk_index"], e["meta/episodes/file_index"]) for e in self.episodes}
-            tables = {key: self._file_table(key, self.episodes) for key in sorted(keys)}
+            tables = dict(sorted(self._tables.items()))
         for key, table in tables.items():
             pause()
             _atomic_write_table(self.root / EPISODES_PATH.format(chunk_index=key[0], file_index=key[1]), table)
