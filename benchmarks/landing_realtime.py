@@ -56,7 +56,7 @@ class Landings:
             if flying0 and not self.fw.is_flying:
                 z, vz = float(self.fw.state[0, Z]), float(self.fw.state[0, VZ])
                 touched = self.truth.touchdowns_m_s[self._seen_touchdowns:]
-                if z > STOP_ABOVE_M or not touched:
+                if z > STOP_ABOVE_M or not touched:     # a drop, or a stop that never touched down
                     self.stop_heights_m.append(z)
                     self.impacts_m_s.append(math.sqrt(min(vz, 0.0) ** 2 + 2 * G_M_S2 * max(z, 0.0)))
                 else:
@@ -87,7 +87,7 @@ def main() -> None:
                                     seed=args.seed), cache_dir=Path(tmp) / "toc")
     wall = time.perf_counter() - t0
     td = np.array(landings.impacts_m_s)
-    stops = landings.stop_heights_m
+    stops = [z for z in landings.stop_heights_m if z > STOP_ABOVE_M]
     outcomes = collections.Counter(e.outcome for e in app.episodes)
     print(f"landing over a real-time UDP link ({radio}), {len(app.episodes)} episodes, timeout {args.timeout} s, "
           f"wall {wall:.0f} s{'' if raised is None else f', the session raised {raised!r}'}")

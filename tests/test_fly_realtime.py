@@ -62,7 +62,9 @@ def test_the_landings_between_episodes_are_soft_over_a_lossy_link(tmp_path, toc)
         cfg = FlyConfig(scene=load_scene("w22"), episodes=4, seed=11)
         plan = {"timeout_s": {0: 0.5},                                        # 0: timeout
                 1: (FLYING_STEP, lambda f: f.actions.add("land")),           # 1: the pilot lands (B)
-                2: (FLYING_STEP, lambda f: server.drone.drop_link(1.2)),     # 2: both ways lost, then back
+                # 2: both ways lost, then back: just after the take-off, for the drone's level-out
+                # (past 0.5 s without setpoints) coasts on at its speed, into a cylinder if it is fast
+                2: (FLYING_STEP - 20, lambda f: server.drone.drop_link(1.0)),
                 }                                                             # 3: the last one, to the goal
         app, raised = fly(server.uri, scripted(plan, cfg, seed=11), tmp_path / "ds", cfg, cache_dir=toc)
         assert raised is None, raised
