@@ -52,6 +52,11 @@ class PilotStyle:
     # hold_gain_per_s x distance), as a person flies in and brakes.
     brake_m_s2: float = 0.6
     hold_gain_per_s: float = 1.0
+    # Trimming against a steady push: the integral time of the lean added per velocity error, how
+    # fast that trim fades, and its bound.
+    trim_tau_s: float = 4.0
+    trim_leak_s: float = 8.0
+    max_trim_deg: float = 8.0
 
     @staticmethod
     def drawn(seed: int) -> "PilotStyle":
@@ -201,6 +206,7 @@ class ScriptedPilot:
         # Python floats, not numpy arrays: the pilot's step is a few dozen operations on pairs, and
         # numpy's per-call cost on [2] arrays was most of the teleop loop's time in the pilot.
         self._noise = (0.0, 0.0)
+        self._trim = (0.0, 0.0)          # (pitch, roll) deg leaned against a steady push
         self._goal = tuple(float(v) for v in scene.goal_center_m)
 
     @property
@@ -247,7 +253,17 @@ class ScriptedPilot:
         scale = s.stick_noise_deg * math.sqrt(2 / a)
         (z0, z1), (n0, n1) = self._normals.take(2), self._noise
         self._noise = (n0 + a * (scale * z0 - n0), n1 + a * (scale * z1 - n1))
-        return self._lean(v_seen, vx_seen, vy_seen, self._noise), self._lean(v_now, vx, vy, (0.0, 0.0))
+        # The trim: a steady push (SAFE-GIL's disturbance) leaves a lean-per-velocity pilot a
+        # standing velocity error; a person leans against it more and more, and lets go as it
+        # fades. A leaky integral of the seen velocity error, in the stick only: the label (the
+        # intent) stays the state's own command, so the policy learns no compensation.
+        k, leak, m = self.period_s / s.trim_tau_s, self.period_s / s.trim_leak_s, s.max_trim_deg
+        tp, tr = self._trim
+        tp = min(max(tp + k * s.gain_deg_per_m_s * (v_seen[0] - vx_seen) - leak * tp, -m), m)
+        tr = min(max(tr - k * s.gain_deg_per_m_s * (v_seen[1] - vy_seen) - leak * tr, -m), m)
+        self._trim = (tp, tr)
+        stick = self._lean(v_seen, vx_seen, vy_seen, (self._noise[0] + tp, self._noise[1] + tr))
+        return stick, self._lean(v_now, vx, vy, (0.0, 0.0))
 
     def _lean(self, v_des, vx: float, vy: float, noise) -> tuple[float, float]:
         s = self.style

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from crazy_safegil.course import geometry
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset import observation as O
 from crazy_safegil.dataset.store import DatasetWriter
@@ -25,7 +26,7 @@ from crazy_safegil.train import policy as P
 DEG = math.pi / 180.0
 
 
-def record_scripted(root, scene_name="w11", episodes=4, seed=0, max_time_s=12.0):
+def record_scripted(root, scene_name="w11", episodes=4, seed=0, max_time_s=16.0):
     """Fly `episodes` scripted demonstrations at once and write them as a dataset at root."""
     scene = load_scene(scene_name)
     sim = BatchSim(scene, episodes, noise=SensorNoise(), seed=seed)
@@ -36,6 +37,7 @@ def record_scripted(root, scene_name="w11", episodes=4, seed=0, max_time_s=12.0)
     frames = [[] for _ in range(episodes)]
     done = np.zeros(episodes, bool)
     outcome = ["timeout"] * episodes
+    held = np.zeros(episodes)
     for k in range(int(max_time_s / 0.01)):
         tof = sim.held_tof_row_mm()
         est, s = sim.estimate(), sim.state
@@ -48,7 +50,10 @@ def record_scripted(root, scene_name="w11", episodes=4, seed=0, max_time_s=12.0)
                               "loop.dt": 0.01, "guidance.d": [0.0, 0.0], "guidance.dbar": 0.0,
                               "flag.crashed": False, "flag.filter": False, "flag.link_lost": False})
         sim.step(cmd[:, 0] * DEG, cmd[:, 1] * DEG, scene.flight_height_m)
-        for i in np.nonzero(~done & (sim.crashed | sim.reached_goal))[0]:
+        # the goal is a stop in the box, as for the teleop app's episodes (course.geometry)
+        s = sim.state
+        held = geometry.goal_held_s(held, geometry.stopped_in_goal(s[:, 0], s[:, 1], s[:, 3], s[:, 4], scene), 0.01)
+        for i in np.nonzero(~done & (sim.crashed | geometry.reached_goal(held)))[0]:
             outcome[i] = "crashed" if sim.crashed[i] else "goal"
             done[i] = True
         if done.all():

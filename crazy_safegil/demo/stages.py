@@ -130,24 +130,42 @@ def train_config(cfg: DemoConfig, seed: int):
     return replace(tcfg, features=tuple(cfg.features)) if cfg.features else tcfg
 
 
-def train(datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
-    """One policy on the first `demos` demonstrations of each dataset (cached by what it depends on)."""
+def _train_path(datasets: list[Path], demos: int, seed: int, cfg: DemoConfig, cache: Path) -> Path:
     from crazy_safegil.dataset import tofmemory
-    from crazy_safegil.train.policy import train_run
 
-    tcfg = train_config(cfg, seed)
     # the ToF memory is replayed from the datasets at training: its definition is part of the model
-    key = _key("train", __version__, [d.name for d in datasets], demos, asdict(tcfg), tofmemory.definition())
-    out = cache / "train" / f"k{demos}-s{seed}-{key}"
-    if _cached_json(out / "config.json") is None:
+    key = _key("train", __version__, [d.name for d in datasets], demos, asdict(train_config(cfg, seed)),
+               tofmemory.definition())
+    return cache / "train" / f"k{demos}-s{seed}-{key}"
+
+
+def _train_batch(jobs_: list[tuple], cfg: DemoConfig, cache: Path) -> None:
+    """Train the (datasets, demos, seed) policies together (train.policy.train_runs: one batched model)."""
+    from crazy_safegil.train.policy import train_runs
+
+    todo = []
+    for ds, k, s in jobs_:
+        out = _train_path(ds, k, s, cfg, cache)
         shutil.rmtree(out, ignore_errors=True)       # a damaged cache entry is the demo's own: retrained
-        train_run([str(d) for d in datasets], out, tcfg, overwrite=True, progress=None, max_episodes=demos)
-    return out
+        todo.append(([str(d) for d in ds], out, train_config(cfg, s), k))
+    train_runs(todo, overwrite=True, progress=None, plot=False)
 
 
 def train_many(jobs_: list[tuple], cfg: DemoConfig, cache: Path, jobs: int) -> list[Path]:
-    """train() of each (datasets, demos, seed), on `jobs` workers."""
-    return map_pool(train, [(ds, k, s, cfg, cache) for ds, k, s in jobs_], jobs)
+    """One policy per (datasets, demos, seed): the first `demos` demonstrations of each dataset,
+    cached by what it depends on. Those not cached train as `jobs` batched models, one per worker,
+    each with a share of the gradient steps (a policy's steps grow with its demonstrations)."""
+    paths = [_train_path(ds, k, s, cfg, cache) for ds, k, s in jobs_]
+    todo = [j for j, p in zip(jobs_, paths) if _cached_json(p / "config.json") is None]
+    if todo:
+        shares: list[list] = [[] for _ in range(max(1, min(jobs, len(todo))))]
+        load = [0] * len(shares)
+        for j in sorted(todo, key=lambda j: -j[1]):       # largest first, to the lightest share
+            w = load.index(min(load))
+            shares[w].append(j)
+            load[w] += j[1]
+        map_pool(_train_batch, [(sh, cfg, cache) for sh in shares], jobs)
+    return paths
 
 
 def export(run: Path, cache: Path) -> Path:

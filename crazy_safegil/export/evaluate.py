@@ -7,7 +7,8 @@ onboard-app loop (crazy_safegil.sim.onboard.run_app, the loop `Firmware` runs fo
 10 ms control period, as on the drone, it reads the flow-deck estimate (firmware log convention)
 and the ToF row (refreshed at 15 Hz, held in between, like the VL53L5CX), and its roll / wire
 pitch go to the height-hold attitude setpoint. A trial ends at the first collision (crash), on
-entering the goal box (goal), or at max_time_s (timeout). The closest approach is the smallest
+stopping in the goal box (goal: course.geometry.reached_goal, inside at <= 0.2 m/s for 0.5 s), or
+at max_time_s (timeout). The closest approach is the smallest
 drone-to-cylinder surface distance before the trial ended.
 """
 from __future__ import annotations
@@ -18,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from crazy_safegil.course.geometry import CODE_NAMES
+from crazy_safegil.course.frames import VX, VY, X, Y
+from crazy_safegil.course.geometry import CODE_NAMES, goal_held_s, reached_goal, stopped_in_goal
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.export.onboard import PolicyAppGroup
 from crazy_safegil.sim.batch import CONTROL_DT_S, BatchSim
@@ -42,6 +44,7 @@ class EvalResult:
     time_s: np.ndarray     # per trial, when it ended
     fallbacks: int
     xy: np.ndarray | None = None   # [T, N, 2] trajectories when kept
+    time_to_goal_s: np.ndarray | None = None   # per trial: when the stop that reached the goal began (NaN: none)
 
     def rate(self, what: str) -> float:
         return sum(o == what for o in self.outcome) / max(1, self.trials)
@@ -60,6 +63,8 @@ class EvalResult:
                                    "per_trial": [None if not np.isfinite(v) else round(float(v), 4)
                                                  for v in self.closest_m]},
             "outcome": self.outcome, "time_s": [round(float(t), 2) for t in self.time_s],
+            "time_to_goal_s": None if self.time_to_goal_s is None else
+            [None if not np.isfinite(t) else round(float(t), 2) for t in self.time_to_goal_s],
             "fallback_steps": self.fallbacks,
         }
 
@@ -172,6 +177,8 @@ def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, ma
     closest = np.full(total, np.inf)
     t_end = np.full(total, max_time_s)
     fallbacks = np.zeros(total, np.int64)
+    held = np.zeros(total)                 # s stopped in the goal box without a break
+    t_goal = np.full(total, np.nan)
     # A copy's flights are over at the step its last drone ended (fly_batch alone stops there).
     steps_flown = np.zeros(copies, np.int64)
     xy = [] if keep_xy else None
@@ -192,11 +199,14 @@ def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, ma
         if keep_xy:
             xy.append(sim.state[:, 0:2].copy())
         crashed = sim.crashed & live
-        goal = sim.reached_goal & live & ~crashed
+        st = sim.state
+        held = goal_held_s(held, stopped_in_goal(st[:, X], st[:, Y], st[:, VX], st[:, VY], scene), CONTROL_DT_S)
+        goal = reached_goal(held) & live & ~crashed
         for i in np.nonzero(crashed)[0]:
             outcome[i], kind[i], t_end[i] = "crash", CODE_NAMES.get(int(sim.crash_code[i]), "?"), sim.t_s
         for i in np.nonzero(goal)[0]:
             outcome[i], t_end[i] = "goal", sim.t_s
+            t_goal[i] = sim.t_s - held[i]      # when the stop that reached the goal began
         done |= crashed | goal
         if done.all():
             break
@@ -205,7 +215,7 @@ def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, ma
         sl = slice(p * n, (p + 1) * n)
         out.append(EvalResult(scene.name, n, seed_base, outcome[sl], kind[sl], closest[sl], t_end[sl],
                               int(fallbacks[sl].sum()),
-                              np.array(xy[:steps_flown[p]])[:, sl] if keep_xy else None))
+                              np.array(xy[:steps_flown[p]])[:, sl] if keep_xy else None, t_goal[sl]))
     return out
 
 
