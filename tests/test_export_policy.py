@@ -157,8 +157,19 @@ def test_policies_flown_side_by_side_fly_as_each_alone(cpolicy):
 def test_onboard_app_flies_the_simulated_firmware_and_falls_back(exported, cpolicy, sim_link):
     drone = sim_link.get_drone("sim://w11?seed=3&lockstep=1")
     app = attach(drone.fw, exported / "policy_c")
+    # As on the drone (docs/onboard_policy.md: take off first, then safegil.enable = 1): a level
+    # hover at the flight height for 2 s, then the policy flies.
+    policy_app, t_enable_s = app, 2.0
+
+    class TakeOffFirst:
+        def step(self, inputs):
+            if inputs.t_s < t_enable_s:
+                return AppCommand(0.0, 0.0, policy_app.z_m, True)
+            return policy_app.step(inputs)
+
+    drone.fw.set_app(TakeOffFirst())
     with drone.lock:
-        drone.fw.advance(9.0)
+        drone.fw.advance(2.0 + 9.0)
     fw = drone.fw
     assert app.steps == pytest.approx(900, abs=2) and app.fallbacks == 0
     assert not fw.crashed and fw.state[0, 0] > 2.0           # flew down the course on its own
