@@ -6,6 +6,11 @@ For a prefix P (`policy`, `guidance`) this writes
     weights_file   static const float arrays (%.9g: every float32 round-trips) and P_model
     FORWARD        P_finite(), P_nan(), P_tanh() and P_forward(): clamp, layers, activations
 
+The forward pass computes four outputs of a layer at a time, each on its own accumulator, adding
+the bias and then the terms in input order, as a plain loop per output does: the same floats bit for
+bit (tests/test_cmlp_forward.py), a third less time on the host and fewer loads per multiply-add
+on the M4 (each input is loaded once for four rows).
+
 The C needs no C library: no libm call (tanh is a rational approximation, max abs error 3.5e-7
 against the exact tanh), no <math.h> (finiteness is a test of the float's exponent bits, which
 -ffast-math cannot optimise away, and NaN is built from its bits), only the freestanding
@@ -203,10 +208,36 @@ void @P@_forward(const float *in, float *out)
         float *y = (l == @PU@_NUM_LAYERS - 1) ? out : buf[(l + 1) & 1];
         const int n_in = (int)layer->in_dim;
         const int n_out = (int)layer->out_dim;
-        for (o = 0; o < n_out; ++o) {
+        /* Four outputs at a time, each on its own accumulator: each x[i] is loaded once for four
+         * rows and the four sums run in parallel instead of one chain of dependent adds. Every
+         * output still sums bias, then w[0] * x[0], w[1] * x[1], ... in that order, so the
+         * result is bit for bit that of one plain loop per output. */
+        for (o = 0; o + 4 <= n_out; o += 4) {
+            const float *w0 = layer->weight + o * n_in;
+            const float *w1 = w0 + n_in;
+            const float *w2 = w1 + n_in;
+            const float *w3 = w2 + n_in;
+            float acc0 = layer->bias[o];
+            float acc1 = layer->bias[o + 1];
+            float acc2 = layer->bias[o + 2];
+            float acc3 = layer->bias[o + 3];
+            for (i = 0; i < n_in; ++i) {
+                const float xi = x[i];
+                acc0 += w0[i] * xi;
+                acc1 += w1[i] * xi;
+                acc2 += w2[i] * xi;
+                acc3 += w3[i] * xi;
+            }
+            y[o] = acc0;
+            y[o + 1] = acc1;
+            y[o + 2] = acc2;
+            y[o + 3] = acc3;
+        }
+        /* the last n_out % 4 outputs (the policy's 2, the guidance's 1), one at a time */
+        for (; o < n_out; ++o) {
             const float *w = layer->weight + o * n_in;
             float acc = layer->bias[o];
-            /* Unrolled by 4, one accumulator: the same summation order as a plain loop. */
+            /* unrolled by 4, one accumulator: the same summation order as a plain loop */
             for (i = 0; i + 4 <= n_in; i += 4) {
                 acc += w[i] * x[i];
                 acc += w[i + 1] * x[i + 1];
@@ -216,12 +247,17 @@ void @P@_forward(const float *in, float *out)
             for (; i < n_in; ++i) {
                 acc += w[i] * x[i];
             }
-            if (layer->activation == @PU@_ACT_TANH) {
-                acc = @P@_tanh(acc);
-            } else if (layer->activation == @PU@_ACT_RELU) {
-                acc = acc > 0.0f ? acc : 0.0f;
-            }
             y[o] = acc;
+        }
+        /* the activation on the layer's sums, in place: one test of the layer's kind per layer */
+        if (layer->activation == @PU@_ACT_TANH) {
+            for (o = 0; o < n_out; ++o) {
+                y[o] = @P@_tanh(y[o]);
+            }
+        } else if (layer->activation == @PU@_ACT_RELU) {
+            for (o = 0; o < n_out; ++o) {
+                y[o] = y[o] > 0.0f ? y[o] : 0.0f;
+            }
         }
     }
 }
