@@ -77,3 +77,40 @@ def test_local_cluster_that_will_not_start_is_one_error_line(monkeypatch):
     with pytest.raises(UserError, match="could not start a local Ray cluster"):
         backends.run_ray(lambda *a: None, "unused.npz", [], lambda r: None, backends.LOCAL, 1)
     assert FakeRay.tries == 2
+
+
+def test_map_tasks_on_local_ray_gives_the_pools_results_in_order(tmp_path):
+    """The demo's fan-out (backends.map_tasks): the same list on Ray as on the process pool,
+    in call order; a task's UserError is one line; the cluster check of a shared folder passes
+    on the local node. One cluster for all of it (as `safegil demo --ray` holds one)."""
+    from crazy_safegil import validate
+    from crazy_safegil.errors import UserError
+    from crazy_safegil.study import backends
+
+    calls = [(b, e) for b in range(2, 6) for e in (3, 1, 2)]
+    on_pool = backends.map_tasks(pow, calls, 2)
+    assert on_pool == [pow(*c) for c in calls]
+    with backends.ray_cluster(backends.LOCAL, 2) as info:
+        assert info["cluster_cpus"] == 2
+        assert backends.map_tasks(pow, calls, 2, ray=backends.LOCAL) == on_pool
+        assert ray.is_initialized()         # the outer block's cluster, not one per call
+        assert backends.execution(2, backends.LOCAL)["cluster_cpus"] == 2
+        backends.check_shared_folder(tmp_path, "--cache")
+        assert list(tmp_path.iterdir()) == []
+        with pytest.raises(UserError) as err:
+            backends.map_tasks(validate.integer, [(5, "--x", 1, 10), (50, "--x", 1, 10)], 2, ray=backends.LOCAL)
+        assert "--x" in str(err.value) and "\n" not in str(err.value)
+    assert not ray.is_initialized()
+    assert backends.execution(2) == {"backend": "process pool", "jobs": 2}
+
+
+@pytest.mark.parametrize("address", ["127.0.0.1:1", "nonsense"])
+def test_demo_with_a_bad_ray_address_fails_in_one_line_before_any_work(tmp_path, capsys, address):
+    from crazy_safegil.cli import main
+
+    t0 = time.monotonic()
+    rc = main(["demo", "--tiny", "--ray", address, "--cache", str(tmp_path / "c"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("safegil demo: error: Ray address") and "\n" not in err
+    assert list(tmp_path.iterdir()) == []
+    assert time.monotonic() - t0 < 10

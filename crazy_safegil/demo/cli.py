@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from contextlib import nullcontext
 from dataclasses import replace
 
 from crazy_safegil import validate
@@ -39,8 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="seed of the first scripted pilot (default 0); pilot p has seed N + 1000 p, which draws its "
                         "style and its demonstrations")
     p.add_argument("--jobs", type=validate.arg_int(1, 1024), default=None, metavar="N",
-                   help="worker processes that train and fly the policies (default: one per CPU); "
-                        "the results do not depend on it")
+                   help="worker processes that collect, train and fly (default: one per CPU; with --ray "
+                        "ADDRESS the cluster's CPUs), or CPUs of a local Ray cluster; the results do not depend on it")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the tasks on Ray: alone, a local cluster of --jobs CPUs started for the demo; "
+                        "with HOST:PORT (or ray://HOST:PORT, or auto) an existing cluster, every node of which must "
+                        "see --cache at the same path (a shared file system: the tasks read and write it)")
     p.add_argument("--features", default=None, help="policy inputs, as `safegil train --features` (e.g. x,y,vx,vy,tof)")
     p.set_defaults(func=run_demo)
 
@@ -101,12 +107,26 @@ def run_demo(args) -> int:
     jobs = len(os.sched_getaffinity(0)) if args.jobs is None else args.jobs
     if jobs < 1:
         raise UserError(f"--jobs must be at least 1, got {jobs}")
+    from crazy_safegil.study import backends
+
+    if args.ray is not None:
+        if not args.ray.strip():
+            raise UserError("--ray ADDRESS is empty; give HOST:PORT, or --ray alone for a local cluster")
+        backends.check_ray(args.ray)
     t0 = time.perf_counter()
     from crazy_safegil.files import check_output_place
 
     # never `.`, home, or inside a dataset (crazy_safegil/files.py), refused before any stage runs
     out, cache = check_output_place(args.out, "--out"), check_output_place(args.cache, "--cache")
-    res = run(cfg, out, cache, jobs=jobs)
+    # One cluster for all the stages (each map_tasks would otherwise start its own)
+    cluster = nullcontext({}) if args.ray is None else backends.ray_cluster(
+        args.ray, jobs, lambda s: print(s, file=sys.stderr))
+    with cluster as info:
+        if args.ray not in (None, backends.LOCAL):
+            backends.check_shared_folder(cache, "--cache")
+            if args.jobs is None:       # the training splits into --jobs batched models: one per CPU there
+                jobs = max(1, int(info["cluster_cpus"]))
+        res = run(cfg, out, cache, jobs=jobs, ray=args.ray)
     print(f"collision rate at {cfg.table_demos} demonstrations, pooled over {cfg.pilots} pilots:")
     print(table_markdown(res))
     print("goal rate:")

@@ -17,7 +17,7 @@ from crazy_safegil import __version__
 from crazy_safegil.demo import report
 from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig, DemoResult
 from crazy_safegil.files import atomic_write_bytes
-from crazy_safegil.study.backends import map_pool
+from crazy_safegil.study.backends import execution, map_tasks
 
 # Policies flown side by side in one evaluation batch: one simulator step for all their drones
 # pays numpy's per-call overhead once instead of once per policy. More per batch would only
@@ -151,7 +151,7 @@ def _train_batch(jobs_: list[tuple], cfg: DemoConfig, cache: Path) -> None:
     train_runs(todo, overwrite=True, progress=None, plot=False)
 
 
-def train_many(jobs_: list[tuple], cfg: DemoConfig, cache: Path, jobs: int) -> list[Path]:
+def train_many(jobs_: list[tuple], cfg: DemoConfig, cache: Path, jobs: int, ray: str | None = None) -> list[Path]:
     """One policy per (datasets, demos, seed): the first `demos` demonstrations of each dataset,
     cached by what it depends on. Those not cached train as `jobs` batched models, one per worker,
     each with a share of the gradient steps (a policy's steps grow with its demonstrations)."""
@@ -164,7 +164,7 @@ def train_many(jobs_: list[tuple], cfg: DemoConfig, cache: Path, jobs: int) -> l
             w = load.index(min(load))
             shares[w].append(j)
             load[w] += j[1]
-        map_pool(_train_batch, [(sh, cfg, cache) for sh in shares], jobs)
+        map_tasks(_train_batch, [(sh, cfg, cache) for sh in shares], jobs, ray)
     return paths
 
 
@@ -314,14 +314,16 @@ def cells(cfg: DemoConfig) -> list[tuple]:
     return out
 
 
-def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = None, jobs: int = 1) -> DemoResult:
-    """The demo; `jobs` worker processes collect, train and fly (the results do not depend on it)."""
+def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = None, jobs: int = 1,
+        ray: str | None = None) -> DemoResult:
+    """The demo; `jobs` worker processes collect, train and fly, or Ray at address `ray` (backends.map_tasks;
+    the results do not depend on it)."""
     from crazy_safegil.dataset import store
     from crazy_safegil.demo import pooled
     from crazy_safegil.teleop.scripted import PilotStyle
 
     progress = progress or Progress()
-    res = DemoResult(config={**asdict(cfg), "version": __version__})
+    res = DemoResult(config={**asdict(cfg), "version": __version__, "execution": execution(jobs, ray)})
     pilots = cfg.pilot_seeds()
     res.pilots = [{"pilot": p, "style": asdict(PilotStyle.drawn(p))} for p in pilots]
     progress.stage("guidance")
@@ -331,7 +333,7 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
     dmaxes = sorted({0.0, cfg.dmax, *cfg.dmax_sweep})
     sources = [(p, d) for p in pilots for d in dmaxes]
     jobs_c = [(sc, d, p, guidance[sc], cfg, cache) for p, d in sources for sc in TRAIN_SCENES]
-    dirs = map_pool(collect, jobs_c, jobs)
+    dirs = map_tasks(collect, jobs_c, jobs, ray)
     data = {src: dirs[i * len(TRAIN_SCENES):(i + 1) * len(TRAIN_SCENES)] for i, src in enumerate(sources)}
     for (p, d), ds in data.items():
         m = "safegil" if d > 0 else "bc"
@@ -355,7 +357,7 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
     flights = cells(cfg)
     progress.stage("train")
     policies = sorted({(p, 0.0 if label == "BC + filter" else d, k, s) for p, label, _, k, s, d in flights})
-    runs = dict(zip(policies, train_many([(data[(p, d)], k, s) for p, d, k, s in policies], cfg, cache, jobs)))
+    runs = dict(zip(policies, train_many([(data[(p, d)], k, s) for p, d, k, s in policies], cfg, cache, jobs, ray)))
     progress.stage("export")
     cdirs = {key: export(r, cache) for key, r in runs.items()}
     progress.stage("evaluate")
@@ -369,7 +371,7 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
              for g in groups]
     progress.note(f"{len(flights)} policies x courses of {cfg.trials} flights, in {len(groups)} batches on "
                   f"{jobs} worker(s)")
-    flown = {c: r for g, rs in zip(groups, map_pool(evaluate, calls, jobs)) for c, r in zip(g, rs)}
+    flown = {c: r for g, rs in zip(groups, map_tasks(evaluate, calls, jobs, ray)) for c, r in zip(g, rs)}
     for (p, label, sc, k, s, d), r in flown.items():
         res.runs.append(_run_entry(p, label, sc, k, s, d, r))
         if "xy" in r:

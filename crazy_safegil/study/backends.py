@@ -1,9 +1,10 @@
-"""Where a study's tasks run: in this process, in a local process pool, or on a Ray
-cluster (a local one started for the study, or an existing one at an address).
+"""Where a study's (and the demo's) tasks run: in this process, in a local process pool, or
+on a Ray cluster (a local one started for the run, or an existing one at an address).
 
 Every backend runs the same pure function `task(value_path, *args)` and hands each
 result to `done` as it finishes (the progress bar); the runner sorts the results, so
-results.json does not depend on the backend or on the finishing order.
+results.json does not depend on the backend or on the finishing order. The demo's
+`map_tasks` is the generic form: [fn(*args) for args in calls], in order, on the pool or Ray.
 
 Ray: the value-function file goes into the object store once; each worker writes it
 to its own temporary folder (by content hash) and loads it from there, so a worker on
@@ -16,6 +17,7 @@ import hashlib
 import socket
 import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable
 from urllib.parse import urlparse
@@ -25,6 +27,7 @@ from crazy_safegil.files import atomic_write_bytes
 
 LOCAL = "local"
 CONNECT_TIMEOUT_S = 5.0
+SHARED_CHECK_TIMEOUT_S = 60.0
 
 
 def init_worker(threads: int = 1) -> None:
@@ -52,15 +55,6 @@ def run_pool(task: Callable, value_path: str, tasks: list, done: Callable, jobs:
         futs = [pool.submit(task, value_path, *t) for t in tasks]
         for f in as_completed(futs):
             done(f.result())
-
-
-def map_pool(fn: Callable, calls: list, jobs: int) -> list:
-    """[fn(*args) for args in calls], in that order, on `jobs` worker processes (one torch
-    thread each); jobs <= 1 runs them here, with the thread count left as it is."""
-    if jobs <= 1 or len(calls) <= 1:
-        return [fn(*args) for args in calls]
-    with _pool(min(jobs, len(calls))) as pool:
-        return [f.result() for f in [pool.submit(fn, *args) for args in calls]]
 
 
 def _import_ray():
@@ -123,10 +117,11 @@ def _start_local(ray, jobs: int, level) -> None:
                                 "the process pool (--jobs)") from None
 
 
-def run_ray(task: Callable, value_path: str, tasks: list, done: Callable, address: str, jobs: int,
-            note: Callable = lambda s: None) -> dict:
-    """Run on Ray; `address` LOCAL starts a local cluster of `jobs` CPUs for this study and
-    shuts it down afterwards. Returns what ran where (for results.json's execution)."""
+@contextmanager
+def ray_cluster(address: str, jobs: int, note: Callable = lambda s: None):
+    """Ray, joined for a `with` block; yields what runs where (for results.json's execution).
+    `address` LOCAL starts a local cluster of `jobs` CPUs and shuts it down afterwards; a
+    cluster already joined in this process (an outer block) is used as it is."""
     ray = _import_ray()
     import logging
     started = False
@@ -144,15 +139,112 @@ def run_ray(task: Callable, value_path: str, tasks: list, done: Callable, addres
         info = {"ray_version": ray.__version__, "address": address,
                 "cluster_cpus": float(ray.cluster_resources().get("CPU", 0)), "nodes": len(ray.nodes())}
         note(f"Ray: {info['nodes']} node(s), {info['cluster_cpus']:g} CPUs ({address})")
+        yield info
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_results(ray, refs: list, done: Callable | None = None) -> list:
+    """The results of `refs`, in their order (`done` gets each as it finishes). A task's
+    UserError is one line here too, not Ray's traceback of the worker."""
+    out: dict = {}
+    pending = list(refs)
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            out[ready[0]] = ray.get(ready[0])
+            if done is not None:
+                done(out[ready[0]])
+    except ray.exceptions.RayTaskError as exc:
+        for r in pending:     # on an existing cluster they would run on for nothing
+            ray.cancel(r)
+        if isinstance(exc.cause, UserError):
+            raise UserError(str(exc.cause)) from None
+        raise
+    return [out[r] for r in refs]
+
+
+def run_ray(task: Callable, value_path: str, tasks: list, done: Callable, address: str, jobs: int,
+            note: Callable = lambda s: None) -> dict:
+    """Run on Ray (a cluster as `ray_cluster` joins it). Returns what ran where."""
+    with ray_cluster(address, jobs, note) as info:
+        ray = _import_ray()
         blob = Path(value_path).read_bytes()
         ref = ray.put(blob)
         digest = hashlib.sha256(blob).hexdigest()[:20]
         remote = ray.remote(num_cpus=1, max_retries=1)(_ray_task)
-        pending = [remote.remote(task, ref, digest, *t) for t in tasks]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            done(ray.get(ready[0]))
+        _ray_results(ray, [remote.remote(task, ref, digest, *t) for t in tasks], done)
         return info
+
+
+def _ray_call(fn: Callable, *args):
+    init_worker(1)
+    return fn(*args)
+
+
+def map_tasks(fn: Callable, calls: list, jobs: int, ray: str | None = None) -> list:
+    """[fn(*args) for args in calls], in that order: on Ray when `ray` is an address (or LOCAL:
+    a local cluster of `jobs` CPUs, unless a `ray_cluster` block already joined one), else on
+    `jobs` worker processes (one torch thread each); jobs <= 1 runs them here, with the thread
+    count left as it is. `fn` reads and writes only what its arguments name: paths in them must
+    mean the same folder on every node (a shared file system; `check_shared_folder`)."""
+    if ray is not None:
+        with ray_cluster(ray, jobs):
+            r = _import_ray()
+            remote = r.remote(num_cpus=1, max_retries=1)(_ray_call)
+            return _ray_results(r, [remote.remote(fn, *args) for args in calls])
+    if jobs <= 1 or len(calls) <= 1:
+        return [fn(*args) for args in calls]
+    with _pool(min(jobs, len(calls))) as pool:
+        return [f.result() for f in [pool.submit(fn, *args) for args in calls]]
+
+
+def execution(jobs: int, ray: str | None = None) -> dict:
+    """Which backend `map_tasks(..., jobs, ray)` uses, and (inside a `ray_cluster` block) the
+    cluster: for results.json."""
+    if ray is None:
+        return {"backend": "process pool" if jobs > 1 else "serial", "jobs": jobs}
+    out = {"backend": "ray", "jobs": jobs, "address": ray}
+    r = _import_ray()
+    if r.is_initialized():
+        out.update(ray_version=r.__version__, cluster_cpus=float(r.cluster_resources().get("CPU", 0)),
+                   nodes=len(r.nodes()))
+    return out
+
+
+def _sees(path: str, token: str) -> bool:
+    try:
+        return (Path(path) / token).read_text() == token
+    except OSError:
+        return False
+
+
+def check_shared_folder(folder: Path, flag: str) -> None:
+    """Inside a `ray_cluster` block: every node of the cluster sees `folder` (by a file written
+    here and read there), since the tasks read and write it. One error line if one does not."""
+    import os
+    import uuid
+
+    ray = _import_ray()
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    folder.mkdir(parents=True, exist_ok=True)
+    token = f".ray-shared-check-{uuid.uuid4().hex}"
+    (folder / token).write_text(token)
+    try:
+        nodes = [n for n in ray.nodes() if n.get("Alive")]
+        probe = ray.remote(num_cpus=0)(_sees)
+        refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
+                .remote(str(folder), token) for n in nodes]
+        try:
+            seen = ray.get(refs, timeout=SHARED_CHECK_TIMEOUT_S)
+        except ray.exceptions.GetTimeoutError:
+            raise UserError(f"the Ray nodes did not answer within {SHARED_CHECK_TIMEOUT_S:g} s whether they see "
+                            f"{flag} {folder}; check the cluster (`ray status`)") from None
+        blind = [n.get("NodeManagerAddress", "?") for n, ok in zip(nodes, seen) if not ok]
     finally:
-        if started:
-            ray.shutdown()
+        os.unlink(folder / token)
+    if blind:
+        raise UserError(f"{flag} {folder} is not the same folder on the Ray node(s) {', '.join(blind)}: the tasks "
+                        f"read and write it there; put it on a file system every node mounts at that path")
