@@ -27,9 +27,15 @@ def test_guidance_build_never_replaces_a_folder_it_did_not_make(tmp_path):
     data = tmp_path / "data"
     record(data, episodes=1, frames=5)
     before = snapshot(data)
-    with pytest.raises(UserError, match="not a guidance model"):
+    with pytest.raises(UserError, match="holds a dataset; it is never replaced"):
         build.build(load_scene("w22"), data)
     assert snapshot(data) == before and validate(data) == []
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "guidance.json").write_text("{}")            # the user's own file, of the same name
+    with pytest.raises(UserError, match="not something this command made"):
+        build.build(load_scene("w22"), mine)
+    assert (mine / "guidance.json").read_text() == "{}"
     (tmp_path / "file").write_text("x")
     with pytest.raises(UserError, match="is a file"):
         build.build(load_scene("w22"), tmp_path / "file")
@@ -48,7 +54,7 @@ def test_train_never_writes_over_its_own_data(tmp_path):
             train_run([data], out, TrainConfig(steps=2), overwrite=True)
     other = tmp_path / "other"
     record(other, episodes=1, frames=5)
-    with pytest.raises(UserError, match="not a training run"):
+    with pytest.raises(UserError, match="holds a dataset; it is never replaced"):
         train_run([data], other, TrainConfig(steps=2), overwrite=True)
     assert snapshot(data) == before
 
