@@ -312,13 +312,16 @@ def test_guided_labels_are_the_pilots_own_command_and_the_filter_engages_below_i
     scene, margin = load_scene("w22"), 0.25
     out = tmp_path / "ds"
     # exact sensors: the pilot sees the true state, the dataset records the estimate; here they agree
-    run_app("sim://w22?seed=5&lockstep=1&noise=0", ScriptedPilotDevice(scene, seed=5), out,
-            guidance_model(coarse_guidance), dmax=0.5, episodes=2, filter_margin_m=margin, filter_takeover=True)
+    _, episodes = run_app("sim://w22?seed=5&lockstep=1&noise=0", ScriptedPilotDevice(scene, seed=5), out,
+                          guidance_model(coarse_guidance), dmax=0.5, episodes=2, filter_margin_m=margin,
+                          filter_takeover=True)
+    assert [e.outcome for e in episodes] == ["goal", "goal"]
     t = store.read_frames(out)
     st, act = store.column(t, "observation.state"), store.column(t, "action")
     d, applied = store.column(t, "guidance.d"), store.column(t, "command.applied")
     value, filtered = store.known_value(t), store.column(t, "flag.filter").astype(bool)
-    intent = np.array([ScriptedPilot(scene).intent(*s[[0, 1, 3, 4]].astype(np.float64)) for s in st])
+    expert = ScriptedPilot(scene)             # intent() is a function of the state alone
+    intent = np.array([expert.intent(*s[[0, 1, 3, 4]].astype(np.float64)) for s in st])
     # float32 storage, and the estimator's lag behind the truth the pilot sees, move the intent a little
     err = np.abs(act - intent).max(1)
     assert np.median(err) < 0.2 and np.quantile(err, 0.95) < 1.0, (np.median(err), np.quantile(err, 0.95))
