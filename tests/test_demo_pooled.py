@@ -87,3 +87,37 @@ def test_the_summary_tables_and_curve_pool_the_runs():
     assert s["curve"]["bc"][1]["mean"] == pytest.approx(0.3) and set(s["curve"]["safegil"]) == {1, 5}
     assert s["time_to_goal_s"]["bc"]["w22"] == pytest.approx(10.5)
     assert s["reading"]["sentence"].startswith("At 5 demonstrations")
+
+
+def test_the_demo_flies_a_crossed_design_and_the_dmax_sweep_only_where_asked():
+    from crazy_safegil.demo.stages import cells
+
+    cfg = DemoConfig(demos=(1, 5), pilots=2, seeds=3, pilot_seed_base=7)
+    flights = cells(cfg)
+    assert len(flights) == len(set(flights))
+    assert {c[0] for c in flights} == {7, 1007}
+    table = [c for c in flights if c[3] == 5]
+    assert len(table) == 2 * 3 * 3 * len(EVAL_SCENES)        # pilots x seeds x methods x courses
+    curve = [c for c in flights if c[3] == 1]
+    assert {(c[1], c[2]) for c in curve} == {(m, s) for m in ("BC", "SAFE-GIL") for s in UNSEEN}
+    assert {c[5] for c in flights} == {0.0, 0.3}
+    swept = cells(DemoConfig(demos=(1, 5), pilots=2, seeds=3, dmax_sweep=(0.1, 0.3, 0.5)))
+    extra = set(swept) - set(cells(DemoConfig(demos=(1, 5), pilots=2, seeds=3)))
+    assert {(c[1], c[3], c[5]) for c in extra} == {("SAFE-GIL", 5, 0.1), ("SAFE-GIL", 5, 0.5)}
+    assert len(extra) == 2 * 2 * 3 * len(EVAL_SCENES)
+
+
+def test_the_dmax_sweep_pools_safegil_at_each_dmax_and_the_report_shows_it(tmp_path):
+    from crazy_safegil.demo.config import DemoResult
+    from crazy_safegil.demo.report import sweep_markdown
+
+    runs = _runs({0: -0.2, 1: -0.1})
+    runs += [{**r, "dmax": 0.1, "collision_rate": 0.25} for r in runs if r["method"] == "safegil"]
+    cfg = DemoConfig(demos=(5,), pilots=2, seeds=6, dmax_sweep=(0.1, 0.3))
+    s = pooled.summary(runs, cfg)
+    assert s["sweep"][0.1]["w11"]["mean"] == pytest.approx(0.25)
+    assert s["sweep"][0.3]["w11"]["mean"] == pytest.approx(0.15)
+    # the table is SAFE-GIL at the demo's dmax only
+    assert s["table"]["collision_rate"]["safegil"]["w11"]["mean"] == pytest.approx(0.15)
+    text = "\n".join(sweep_markdown(DemoResult(config={}, pooled=s)))
+    assert "| 0.1 | 25 %" in text and "| 0.3 | 15 %" in text
