@@ -16,6 +16,13 @@ Time runs in one of two ways:
 The parameter, log and memory tables are in `params.py`, `logvars.py` and
 `memories.py`; `reset()` is a reboot that keeps the clock, the radio link and
 its log blocks.
+
+Console text printed while no client is connected (the boot greeting first) is
+held, as the firmware's CRTP transmit queue holds it (crazyflie-firmware crtp.c,
+console.c), and goes to the next client once its transport calls
+`client_connected()`: cflib's console example sees the boot text of a freshly
+started drone. The hold is bounded like that queue: when it fills, the last
+packet is marked "<F>" and later text is dropped until a client comes.
 """
 from __future__ import annotations
 
@@ -32,6 +39,9 @@ from crazy_safegil.sim.services import CrtpServices, FirmwareHooks
 log = logging.getLogger(__name__)
 
 OUTBOX_MAX = 4096
+# The firmware's CRTP transmit queue (crtp.c CRTP_TX_QUEUE_SIZE): console packets waiting for a client.
+CONSOLE_HOLD_PACKETS = 200
+CONSOLE_FULL_MARKER = b"<F>\n"         # console.c bufferFullMsg
 
 
 class SimulatedCrazyflie(FirmwareHooks):
@@ -52,6 +62,9 @@ class SimulatedCrazyflie(FirmwareHooks):
         # replaces it with a direct send, saving a thread hop on every log packet.
         self.sink = self._to_outbox
         self._link_down_until_ms = -1
+        self.client = False              # a transport has a client on the link (client_connected)
+        self.console_held: list[bytes] = []
+        self.console_dropped = 0         # console packets lost because the hold was full
         self.param_store = params.ParamStore()
         self.services = CrtpServices(self, logvars.build(self), params.build(self, self.param_store),
                                      memories.flow_deck_memories(lambda: self.fw.hl))
@@ -93,7 +106,34 @@ class SimulatedCrazyflie(FirmwareHooks):
     def _flush_console(self) -> None:
         lines, self.fw.console = self.fw.console, []
         for line in lines:
-            self._send(self.services.console_packets(line))
+            self._print(line)
+
+    def _print(self, text: str) -> None:
+        packets = self.services.console_packets(text)
+        if self.client:
+            self._send(packets)
+            return
+        held = self.console_held
+        for p in packets:
+            if len(held) >= CONSOLE_HOLD_PACKETS:
+                self.console_dropped += 1
+            elif len(held) == CONSOLE_HOLD_PACKETS - 1:
+                held.append(_with_full_marker(p))
+            else:
+                held.append(p)
+
+    def client_connected(self) -> None:
+        """A client has opened the link: it gets the console text held since boot or since the last
+        client went, then everything as it is printed."""
+        with self.lock:
+            self.client = True
+            held, self.console_held = self.console_held, []
+            self._send(held)
+
+    def client_gone(self) -> None:
+        """The client closed the link or went silent: console text is held again."""
+        with self.lock:
+            self.client = False
 
     def _send(self, packets: list[bytes]) -> None:
         if self.link_down:
@@ -142,11 +182,12 @@ class SimulatedCrazyflie(FirmwareHooks):
             self.fw.reset(keep_time=True)
             self.param_store.reboot()
             self.services.reboot()
+            # A reboot clears the RAM that held text for a client that never came.
+            self.console_held = []
             self._greet()
 
     def _greet(self) -> None:
-        self._send(self.services.console_packets(
-            f"SYS: Crazyflie 2.1 (simulated), scene {self.scene.name}, seed {self.fw.seed}\n"))
+        self._print(f"SYS: Crazyflie 2.1 (simulated), scene {self.scene.name}, seed {self.fw.seed}\n")
 
     # ------------------------------------------------------------------ FirmwareHooks
     def time_ms(self) -> int:
@@ -185,6 +226,15 @@ class SimulatedCrazyflie(FirmwareHooks):
 
     def emergency_stop_watchdog(self) -> None:
         self.fw.supervisor.feed_emergency_stop_watchdog(self.fw.time_ms)
+
+
+def _with_full_marker(raw: bytes) -> bytes:
+    """console.c addBufferFullMarker: "<F>\\n" after the text (before its newline), overwriting the end
+    of a full packet."""
+    head, data = raw[:1], raw[1:]
+    if data.endswith(b"\n"):
+        data = data[:-1]
+    return head + data[:crtp.MAX_PAYLOAD - len(CONSOLE_FULL_MARKER)] + CONSOLE_FULL_MARKER
 
 
 class RealTimeClock:

@@ -118,8 +118,9 @@ class SimDriver(CRTPDriver):
         self._drone = get_drone(uri)
         self._uri = uri
         self._held: bytes | None = None
-        # A new link sees only what the drone sends from now on.
+        # A new link sees only what the drone sends from now on, and the console text held for it.
         _drain(self._drone.outbox)
+        self._drone.client_connected()
 
     def send_packet(self, pk):
         drone = self._drone
@@ -169,6 +170,8 @@ class SimDriver(CRTPDriver):
 
     def close(self):
         self._held = None             # as the Crazyradio driver: what was not sent yet is dropped
+        if self._drone is not None:
+            self._drone.client_gone()
         self._drone = None
 
 

@@ -105,7 +105,6 @@ class CrtpServices:
         self.inert_packets: collections.Counter[str] = collections.Counter()
         self.packets_in = 0
         self.toc_item_requests = 0
-        self.console_out: collections.deque[bytes] = collections.deque()
 
     def set_tables(self, log_vars: list[LogVar], params: list[ParamVar]) -> None:
         """The log and parameter tables: at boot, and again when a controller stage is flashed

@@ -9,7 +9,8 @@ silent for the link timeout, or closed (cflib's closing zero setpoint with
 nothing after it for HOLD_S). The waiting packets of the next client are then
 replayed, so a connect that began during the wait completes (cflib's UDP driver
 never resends). cflib opens a fresh socket per connect and begins with a log
-reset, so old log blocks never reach a new client. The scan probe, a lone 0xFF
+reset, so old log blocks never reach a new client; the console text printed while no client had the
+link (the boot greeting) goes to the next one. The scan probe, a lone 0xFF
 byte, is answered to any sender so that `cflib.crtp.scan_interfaces()` lists
 the server.
 """
@@ -121,6 +122,7 @@ class UdpServer:
         log.info("client %s:%d gone (%s)", *self.peer, "closed" if self._closed else
                  f"silent for {self.link_timeout_s:g} s")
         self.peer, self._closed = None, False
+        self.drone.client_gone()
         # The first sender still waiting becomes the client, with its packets in their order.
         fresh = [w for w in self._waiting if now - w[0] <= self.link_timeout_s]
         mine = [w for w in fresh if w[1] == fresh[0][1]] if fresh else []
@@ -137,6 +139,8 @@ class UdpServer:
         self.peers_seen += 1
         self._foreign_logged = False
         log.info("client %s:%d", *addr)
+        # The console text held since boot (or since the last client) goes out before the first reply.
+        self.drone.client_connected()
 
     def _wait(self, now: float, addr, data: bytes) -> None:
         # Another sender while the link is held (a second cflib client connecting, or any local
