@@ -253,3 +253,44 @@ def test_failure_distance_is_less_the_cylinder_radius_the_drones_and_the_margin(
     assert problem.clearance_fn(scene, replace(cfg, margin_m=0.0))(pts) == pytest.approx(want + 0.05, abs=1e-9)
     # The course's own clearance (the drone's body, no margin) agrees off the walls.
     assert geometry.clearance_m(pts[:3], scene) - cfg.margin_m == pytest.approx(want[:3], abs=1e-9)
+
+
+def test_cli_build_of_an_up_to_date_folder_says_it_kept_it(coarse_guidance, tmp_path, capsys, monkeypatch):
+    import shutil
+    from dataclasses import replace
+
+    from crazy_safegil.cli import main
+    from crazy_safegil.guidance import distill, problem
+
+    out = tmp_path / "g"
+    shutil.copytree(coarse_guidance, out)
+    real = build.build
+
+    def as_the_fixture(scene, out, cfg, dcfg, settings, *a, **k):
+        # The coarse_guidance fixture's settings (conftest.py), which no command-line flag gives.
+        return real(scene, out, problem.GuidanceConfig(cell_m=0.25, v_points=9, levels=3),
+                    distill.DistillConfig(samples=20_000, epochs=10, batch=1024, eval_samples=10_000),
+                    replace(build.SOLVER, compile=False, max_horizon=3.0), *a, **k)
+
+    def no_solve(*a, **k):
+        raise AssertionError("an up-to-date folder was solved again")
+
+    monkeypatch.setattr(build, "build", as_the_fixture)
+    monkeypatch.setattr(build, "_solved_grid", no_solve)
+    assert main(["guidance", "build", "--scene", "w22", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"up to date: kept {out} (built ") and "for scene w22" in text, text
+    assert "solve " not in text and "value MAE" in text, text
+
+
+def test_cli_check_prints_the_build_summary_and_json_on_request(coarse_guidance, capsys, monkeypatch):
+    from crazy_safegil.cli import main
+
+    real, once = build.check, {}
+    monkeypatch.setattr(build, "check", lambda d: once.setdefault("m", real(d)))   # measured once, printed twice
+    assert main(["guidance", "check", str(coarse_guidance)]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith("guidance for scene w22 in ") and not text.lstrip().startswith("{"), text
+    assert "value MAE" in text and "mode agreement" in text and "ONNX vs torch" in text, text
+    assert main(["guidance", "check", str(coarse_guidance), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == once["m"]

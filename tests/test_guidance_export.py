@@ -105,6 +105,7 @@ def test_cli_export_and_bad_input(coarse_guidance, tmp_path, capsys):
     (broken / "value_net.pt").write_bytes(b"not a state dict")
     refused(["guidance", "export", str(broken), "--c", str(tmp_path / "c2")], "is not the weights")
     (broken / "guidance.json").write_text("{")
-    refused(["guidance", "export", str(broken), "--c", str(out)], "is not valid JSON")
+    refused(["guidance", "export", str(broken), "--c", str(out), "--overwrite"], "is not valid JSON")
+    refused(["guidance", "export", str(coarse_guidance), "--c", str(out)], "guidance.h exists; pass --overwrite")
     json.loads((coarse_guidance / "guidance.json").read_text())      # the source build is untouched
     assert not (tmp_path / "c2").exists() and {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -107,7 +107,25 @@ def test_an_output_file_is_replaced_only_when_this_project_wrote_it(made, tmp_pa
     assert mine.read_bytes() == b"my own model"
     ours = tmp_path / "ours.onnx"
     assert main(["export", str(made / "run"), "--onnx", str(ours), "--check", "0"]) == 0
-    assert main(["export", str(made / "run"), "--onnx", str(ours), "--check", "0"]) == 0     # our own: replaced
+    assert main(["export", str(made / "run"), "--onnx", str(ours), "--check", "0", "--overwrite"]) == 0  # our own
+
+
+def test_export_replaces_its_own_output_only_with_overwrite(made, tmp_path, capsys, monkeypatch):
+    from crazy_safegil.export import writer
+
+    run, c, onnx = str(made / "run"), tmp_path / "c", tmp_path / "p.onnx"
+    assert main(["export", run, "--c", str(c), "--onnx", str(onnx), "--check", "0"]) == 0
+    before = {p.name: p.read_bytes() for p in [onnx, *c.iterdir()]}
+    capsys.readouterr()
+    real = writer.export_run
+    monkeypatch.setattr(writer, "export_run", no_work)
+    line = one_error_line(capsys, main(["export", run, "--c", str(c), "--check", "0"]))
+    assert f"--c {c}/policy.h exists; pass --overwrite" in line, line
+    line = one_error_line(capsys, main(["export", run, "--onnx", str(onnx), "--check", "0"]))
+    assert f"--onnx {onnx} exists; pass --overwrite" in line, line
+    assert {p.name: p.read_bytes() for p in [onnx, *c.iterdir()]} == before
+    monkeypatch.setattr(writer, "export_run", real)
+    assert main(["export", run, "--c", str(c), "--onnx", str(onnx), "--check", "0", "--overwrite"]) == 0
 
 
 def test_guidance_build_keeps_a_folder_of_the_users_files(tmp_path, capsys, monkeypatch):

@@ -16,10 +16,13 @@ def register(subparsers) -> None:
         description="Write the policy of RUN_DIR as ONNX and as C99 (policy.h, policy_weights.c, policy.c) for "
                     "firmware_policy/. The C is compiled on the host and checked against onnxruntime.")
     p.add_argument("run", metavar="RUN_DIR", help="a run directory written by `safegil train`")
-    p.add_argument("--onnx", metavar="FILE.onnx")
-    p.add_argument("--c", dest="c_dir", metavar="DIR", help="folder for the three C files")
+    p.add_argument("--onnx", metavar="FILE.onnx", help="ONNX model file to write")
+    p.add_argument("--c", dest="c_dir", metavar="DIR",
+                   help="folder to write the three C files into (made if missing)")
     p.add_argument("--check", type=validate.arg_int(0, MAX_CHECK), default=10000, metavar="N",
                    help="compare the host-built C with onnxruntime on N seeded inputs (0: skip; default 10000)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing --onnx file or C files in --c (only ones this project wrote)")
     p.set_defaults(func=run_export)
 
     e = subparsers.add_parser(
@@ -29,7 +32,7 @@ def register(subparsers) -> None:
                     "collision rate, goal rate and closest approaches.")
     e.add_argument("--policy-c", required=True, metavar="DIR", help="folder written by `safegil export --c`")
     e.add_argument("--scene", required=True, help="w11, w22, w23, w22c, empty or a scene .json")
-    e.add_argument("--trials", type=validate.arg_int(1, 100_000), default=20)
+    e.add_argument("--trials", type=validate.arg_int(1, 100_000), default=20, help="simulated flights")
     e.add_argument("--seed-base", type=validate.arg_seed(), default=0, help="trial k starts from seed B + k")
     e.add_argument("--max-time", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=20.0,
                    help="s per trial")
@@ -38,7 +41,8 @@ def register(subparsers) -> None:
                    default=15.0, help="deg: the app's angle cap (safegil.maxAngle)")
     e.add_argument("--noise", type=validate.arg_float(0.0, 10.0), default=1.0,
                    help="sensor noise scale (0 = exact sensors)")
-    e.add_argument("--out", metavar="FILE.json", help="default out/sim_eval/SCENE-seedB.json")
+    e.add_argument("--out", metavar="FILE.json",
+                   help="results file to write (.json; default out/sim_eval/SCENE-seedB.json)")
     e.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     e.add_argument("--torch-run", metavar="RUN_DIR", help="also fly the torch policy of RUN_DIR on the same trials")
     e.set_defaults(func=run_sim_eval)
@@ -47,7 +51,7 @@ def register(subparsers) -> None:
         "flash", help="flash a firmware image to a Crazyflie over the radio",
         description="Flash FIRMWARE.bin (e.g. crazyflie-firmware/build/cf2.bin built with firmware_policy/) to the "
                     "STM32 with cflib's bootloader, then read it back to verify.")
-    f.add_argument("image", metavar="FIRMWARE.bin")
+    f.add_argument("image", metavar="FIRMWARE.bin", help="the firmware image to flash")
     f.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7 or usb://0")
     f.add_argument("--no-verify", action="store_true", help="skip reading the image back")
     f.set_defaults(func=run_flash)
@@ -68,13 +72,32 @@ def register_nested(command: str, parser) -> None:
     e.add_argument("--check", type=validate.arg_int(0, MAX_CHECK), default=10000, metavar="N",
                    help="compare the host-built C with onnxruntime, and its d* with the host search, on N seeded "
                         "states (0: skip; default 10000)")
+    e.add_argument("--overwrite", action="store_true",
+                   help="replace the C files in an existing --c (only ones this project wrote)")
     e.set_defaults(func=run_guidance_export)
 
 
+def check_not_replaced(overwrite: bool, c_dir=None, c_files=(), onnx=None) -> None:
+    """The overwrite rule of train and sim-eval for the exporters, before any work: an existing --onnx
+    file or C file in --c is replaced only with --overwrite (and then only one this project wrote)."""
+    from pathlib import Path
+
+    from crazy_safegil.files import check_output_file
+
+    if onnx is not None:
+        check_output_file(onnx, overwrite, "--onnx", "ONNX model")
+    if c_dir is not None:
+        for name in c_files:
+            path = Path(c_dir) / name
+            if path.exists() or path.is_symlink():
+                check_output_file(path, overwrite, "--c", "generated C file")
+
+
 def run_guidance_export(args) -> int:
-    from crazy_safegil.export.guidance_c import compare_search, export_guidance
+    from crazy_safegil.export.guidance_c import GUIDANCE_C_FILES, compare_search, export_guidance
     from crazy_safegil.guidance.runtime import GuidanceError, load_meta
 
+    check_not_replaced(args.overwrite, args.c_dir, GUIDANCE_C_FILES)
     if args.scene:
         from crazy_safegil.course.scene import load_scene
 
@@ -95,13 +118,16 @@ def run_guidance_export(args) -> int:
         print(f"d* of the C search vs the host search (onnxruntime) on {a['states']} states: same on "
               f"{a['same']} ({a['same_share']:.2%}); of the {a['differ']} others, {a['near_ties']} are near-ties "
               f"(best two corners within {a['tie_m']:.0e} m); |V| differs by at most {a['value_max_abs_m']:.2g} m; "
-              f"the host's gradient mode picks the same d* on {a['same_as_gradient_mode_share']:.2%}")
+              f"the host's gradient mode picks the same d* on {a['same_as_gradient_mode_share']:.2%} (the rule "
+              f"`fly --guidance` uses; it ignores the pilot's command, so it differs by design: not an export "
+              f"error)")
     return 0
 
 
 def run_export(args) -> int:
-    from crazy_safegil.export.writer import export_run
+    from crazy_safegil.export.writer import C_FILES, export_run
 
+    check_not_replaced(args.overwrite, args.c_dir, C_FILES, args.onnx)
     r = export_run(args.run, args.onnx, args.c_dir)
     if args.onnx:
         print(f"wrote {args.onnx} (onnxruntime vs torch max |diff| {r['onnx_vs_torch_max_abs_deg']:.2g} deg)")
