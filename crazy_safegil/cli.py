@@ -45,10 +45,32 @@ class CommandLineError(UserError):
     """A bad argument, found while parsing: main() prints it as one line and returns 2."""
 
 
+class DefaultsHelpFormatter(argparse.HelpFormatter):
+    """ArgumentDefaultsHelpFormatter without its noise: the default is added to an option's help
+    only when it says something (not None, False, an empty list or SUPPRESS) and the help does not
+    already state it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if (d is None or d is False or d is argparse.SUPPRESS or (isinstance(d, (list, tuple)) and not d)
+                or "default" in text.lower()):
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            shown = ",".join(map(str, d)) if isinstance(d, (list, tuple)) else "%(default)s"
+            return f"{text} (default: {shown})" if text else f"default: {shown}"
+        return text
+
+
 class OneLineParser(argparse.ArgumentParser):
     """argparse, but a bad argument is one line (what was wrong; --help says the rest), like every
     other expected error of the CLI, and main() returns 2 rather than exiting from inside
-    parse_args. Subcommand parsers are of the same class."""
+    parse_args. Subcommand parsers are of the same class, so they share its help formatter (every
+    default shown, DefaultsHelpFormatter)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", DefaultsHelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         # A range from crazy_safegil.validate reads "--noise must be in [0, 10], got nan", as the

@@ -13,6 +13,9 @@ fly's datasets, demo), checked before any work starts:
   output folder; no output may be, hold or lie inside a dataset (a folder with meta/info.json).
 - Nothing is written through a symbolic link: a link where an output, a lock or a journal goes is
   refused (O_NOFOLLOW where a file is opened in place).
+- Every file is created 0666 & ~umask and every folder 0777 & ~umask, as `open` and `mkdir` do: the
+  temporary files and folders an output is built in (mkstemp, mkdtemp: 0600 and 0700) are given
+  those modes (make_temp_dir, atomic_write_bytes), so a lab's group or a web server can read them.
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 import zipfile
 from pathlib import Path
 
@@ -37,6 +41,34 @@ DATASET_MARK = ("meta", "info.json")
 GENERATED_C_MARKS = (b"`safegil export`", b"`safegil guidance export`")
 SNIFF_BYTES = 65536          # how much of a file is read to see who wrote it
 MAX_MARKER_BYTES = 1 << 20
+FILE_MODE, DIR_MODE = 0o666, 0o777     # before the umask, as open() and mkdir() create them
+_UMASK_LOCK = threading.Lock()
+
+
+# ---------------------------------------------------------------------- modes
+def current_umask() -> int:
+    """The process's umask. Linux tells it in /proc/self/status; elsewhere os.umask is the only way,
+    and it reads by setting, so it is set and put back under a lock (another thread of this module
+    never sees the stand-in value)."""
+    try:
+        with open("/proc/self/status", "rb") as f:
+            for line in f:
+                if line.startswith(b"Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
+
+def make_temp_dir(parent: str | Path, prefix: str) -> Path:
+    """A new folder in `parent` to build an output in before it is published (publish_dir): unique
+    and made exclusively like tempfile.mkdtemp, but with the mode a plain mkdir gives."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(tmp, DIR_MODE & ~current_umask())
+    return tmp
 
 
 # ---------------------------------------------------------------------- no links
@@ -50,7 +82,7 @@ def refuse_link(path: str | Path, what: str = "output") -> Path:
     return path
 
 
-def open_nofollow(path: str | Path, flags: int, mode: int = 0o644, what: str = "file") -> int:
+def open_nofollow(path: str | Path, flags: int, mode: int = FILE_MODE, what: str = "file") -> int:
     """os.open(path, flags | O_NOFOLLOW): a link at `path` is refused (UserError), not followed."""
     try:
         return os.open(path, flags | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0), mode)
@@ -68,6 +100,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, FILE_MODE & ~current_umask())       # mkstemp's 0600 is for secrets, not outputs
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--udp", type=validate.arg_int(1, 65535), default=19850, metavar="PORT",
                    help="UDP port (default 19850, what cflib scans)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
-    p.add_argument("--seed", type=validate.arg_seed(), default=0)
+    p.add_argument("--seed", type=validate.arg_seed(), default=0,
+                   help="seeds where the drone stands in the start box and its sensor noise")
     p.add_argument("--noise", type=validate.arg_float(0.0, 10.0), default=1.0,
                    help="sensor noise scale (0 = exact sensors)")
     p.add_argument("--auto-reset", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=None,
@@ -26,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="put the drone back at the start S seconds after a crash")
     p.add_argument("--duration", type=validate.arg_float(0.0, 1e6, lo_open=True, unit="s"), default=None, metavar="S",
                    help="stop after S seconds")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="log the server's start and each client")
     p.set_defaults(func=run_sim)
 
 

@@ -17,7 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "network injects a roll/pitch disturbance towards danger (SAFE-GIL); every "
                                    "step is recorded as a LeRobot v3 dataset in --out.")
     p.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7, udp://127.0.0.1:19850 or sim://w22?...")
-    p.add_argument("--pilot", required=True, choices=("gamepad", "keyboard", "scripted"))
+    p.add_argument("--pilot", required=True, choices=("gamepad", "keyboard", "scripted"),
+                   help="who flies: a gamepad, the keyboard (with the HUD) or the scripted pilot")
     p.add_argument("--scene", help="the course being flown (default: the scene of a sim:// URI)")
     p.add_argument("--guidance", metavar="DIR", help="a guidance model from `safegil guidance build`")
     p.add_argument("--guidance-onboard", metavar="C_DIR",
@@ -26,10 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "A sim:// drone runs the C of C_DIR; a real one must carry the same guidance (checked)")
     p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=0.3,
                    help="dbar ~ U(0, dmax) each step (default 0.3)")
-    p.add_argument("--episodes", type=validate.arg_int(1, 100_000), default=1)
+    p.add_argument("--episodes", type=validate.arg_int(1, 100_000), default=1, help="episodes to fly and record")
     p.add_argument("--out", required=True, help="dataset folder (new, or existing with --append)")
     p.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
-    p.add_argument("--seed", type=validate.arg_seed(), default=0)
+    p.add_argument("--seed", type=validate.arg_seed(), default=0,
+                   help="episode k is seeded SEED + k (its dbar draws, the scripted pilot)")
     p.add_argument("--timeout", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=30.0, metavar="S",
                    help="longest episode (s)")
     p.add_argument("--max-angle", type=validate.arg_float(0.0, 25.0, lo_open=True, unit="deg"), default=25.0,

@@ -6,19 +6,26 @@ import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("data", help="summarise, validate or migrate a recorded dataset")
+    p = sub.add_parser("data", help="summarise, validate or migrate a recorded dataset",
+                       description="Look at a dataset recorded by `safegil fly` (a LeRobot v3.0 folder).")
     dsub = p.add_subparsers(dest="data_command", metavar="ACTION", required=True)
-    i = dsub.add_parser("info", help="episodes, frames, outcomes, guided vs unguided value, clock")
-    i.add_argument("dir")
-    i.add_argument("--json", action="store_true")
+    i = dsub.add_parser("info", help="episodes, frames, outcomes, guided vs unguided value, clock",
+                        description="Summarise DIR: episodes, frames, scenes, pilots, outcomes, the mean value "
+                                    "with and without guidance, and the drone clock.")
+    i.add_argument("dir", metavar="DIR", help="a dataset folder")
+    i.add_argument("--json", action="store_true", help="print the summary as JSON")
     i.set_defaults(func=run_info)
     c = dsub.add_parser("check", help="validate the LeRobot v3.0 layout, indices, statistics, finiteness "
-                                      "and disturbance bounds")
-    c.add_argument("dir")
+                                      "and disturbance bounds",
+                        description="Validate DIR: the LeRobot v3.0 layout, indices, statistics, finite values "
+                                    "and disturbance bounds; prints each problem, exit 1 if any.")
+    c.add_argument("dir", metavar="DIR", help="a dataset folder")
     c.add_argument("--recover", action="store_true", help="first turn an interrupted episode's journal into an episode")
     c.set_defaults(func=run_check)
-    m = dsub.add_parser("migrate", help="upgrade an older recording in place to the layout LeRobot reads")
-    m.add_argument("dir")
+    m = dsub.add_parser("migrate", help="upgrade an older recording in place to the layout LeRobot reads",
+                        description="Rewrite an older recording in DIR, in place, to the current layout "
+                                    "(nothing is done to one already in it).")
+    m.add_argument("dir", metavar="DIR", help="a dataset folder")
     m.set_defaults(func=run_migrate)
 
 

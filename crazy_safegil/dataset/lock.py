@@ -31,7 +31,7 @@ class FolderLock:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / LOCK_FILE
-        self._fd = open_nofollow(path, os.O_RDWR | os.O_CREAT, 0o644, "dataset lock")
+        self._fd = open_nofollow(path, os.O_RDWR | os.O_CREAT, what="dataset lock")
         try:
             fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

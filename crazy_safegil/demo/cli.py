@@ -21,10 +21,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--full", action="store_true", help="the paper-sized study (longer)")
     p.add_argument("--tiny", action="store_true", help="a smoke test of the pipeline (about a minute; its numbers "
                                                        "mean nothing)")
-    p.add_argument("--out", default="out/demo", help="report folder (default out/demo)")
-    p.add_argument("--cache", default="cache/demo", help="stage cache (default cache/demo)")
-    p.add_argument("--trials", type=validate.arg_int(1, 10_000), default=None, help="evaluation flights per cell")
-    p.add_argument("--seeds", type=validate.arg_int(1, 1000), default=None, help="policy training seeds")
+    p.add_argument("--out", default="out/demo", help="report folder to write (default out/demo)")
+    p.add_argument("--cache", default="cache/demo", help="folder of the stage cache (default cache/demo)")
+    p.add_argument("--trials", type=validate.arg_int(1, 10_000), default=None,
+                   help=f"evaluation flights per cell (default: {DemoConfig().trials}; --tiny "
+                        f"{DemoConfig.tiny().trials}, --full {DemoConfig.full().trials})")
+    p.add_argument("--seeds", type=validate.arg_int(1, 1000), default=None,
+                   help=f"policy training seeds (default: {DemoConfig().seeds}; --tiny "
+                        f"{DemoConfig.tiny().seeds}, --full {DemoConfig.full().seeds})")
     p.add_argument("--demos", default=None, metavar="K1,K2,...",
                    help="demonstrations per training scene for the learning curve (default 1,2,3,5,8); the largest "
                         "is collected")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,13 @@ from crazy_safegil.export import ExportError
 from crazy_safegil.export.cgen import generate_c
 from crazy_safegil.export.fold import FoldedPolicy, fold
 from crazy_safegil.export.onnx_io import to_onnx_bytes
-from crazy_safegil.files import atomic_write_bytes, check_output_file, check_output_place, record_output
+from crazy_safegil.files import (
+    atomic_write_bytes,
+    check_output_file,
+    check_output_place,
+    make_temp_dir,
+    record_output,
+)
 from crazy_safegil.train.policy import load_run
 
 C_FILES = ("policy.h", "policy_weights.c", "policy.c")
@@ -72,7 +77,7 @@ def write_c_dir(c_dir: Path, files: dict[str, str]) -> None:
     c_dir = check_c_dir(c_dir, list(files))
     if not c_dir.exists():
         c_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{c_dir.name}.", dir=c_dir.parent))
+        tmp = make_temp_dir(c_dir.parent, f".{c_dir.name}.")
         try:
             for name, text in files.items():
                 (tmp / name).write_text(text)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-import tempfile
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -25,7 +24,7 @@ import torch
 
 from crazy_safegil import __version__
 from crazy_safegil.course.scene import Scene
-from crazy_safegil.files import check_output_place, check_replaceable, publish_dir
+from crazy_safegil.files import check_output_place, check_replaceable, make_temp_dir, publish_dir
 from crazy_safegil.guidance import distill, problem
 from crazy_safegil.guidance.network import ValueAndGradient, ValueNet
 from crazy_safegil.guidance.runtime import (
@@ -131,7 +130,7 @@ def build(scene: Scene, out: str | Path, cfg: problem.GuidanceConfig = problem.G
     # A rebuild replaces a guidance model this command made, never anything else at --out.
     check_replaceable(out, BUILD_KIND)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    tmp = make_temp_dir(out.parent, f".{out.name}.")
     try:
         t0 = time.perf_counter()
         vf = _solved_grid(scene, cfg, settings, device, progress, grid_cache, numerics)

@@ -12,12 +12,20 @@ Modules, one idea each:
     io       save()/load() of .npz value files (no pickle, checked on load)
     compute  names -> ValueFunction with meta (what `safegil reach` runs; the named domains
              are crazy_safegil.course.domains)
+    options  the solver's named choices (schemes, integrators, ...), without torch, for the CLI
     plot     BRT slice with d* arrows
     cli      `safegil reach`, `safegil reach-plot`
 """
-from crazy_safegil.reach.grid import Grid
-from crazy_safegil.reach.query import ValueFunction
-from crazy_safegil.reach.solver import Solution, SolverSettings, solve
-from crazy_safegil.reach.systems import System, make_system
+import importlib
 
-__all__ = ["Grid", "ValueFunction", "Solution", "SolverSettings", "solve", "System", "make_system"]
+# name -> its module. Imported when first used (PEP 562), not with the package: importing
+# crazy_safegil.reach.cli (for `safegil reach --help`) must not pay for torch.
+_EXPORTS = {"Grid": "grid", "ValueFunction": "query", "Solution": "solver", "SolverSettings": "solver",
+            "solve": "solver", "System": "systems", "make_system": "systems"}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -93,34 +93,38 @@ def _run_plot(args) -> int:
 
 
 def register(subparsers) -> None:
-    from crazy_safegil.reach.solver import BOUNDARIES, DISSIPATIONS, INTEGRATORS, SCHEMES
+    from crazy_safegil.reach.options import BOUNDARIES, DISSIPATIONS, INTEGRATORS, SCHEMES
 
     p = subparsers.add_parser(
         "reach", help="solve a parameter-conditioned HJI avoid problem on a grid",
         description="Solve the avoid HJI-VI to convergence for each dbar level and save V*(x; dbar) as .npz. "
                     "Systems: dubins, taxi, crazyflie, double-integrator, drift. "
                     "Scenes: dubins circle|paper, taxi runway, double-integrator wall, or a scene JSON file.")
-    p.add_argument("system")
+    p.add_argument("system", help="dubins, taxi, crazyflie, double-integrator or drift")
     p.add_argument("--scene", required=True, help="built-in scene name or a scene .json file")
     p.add_argument("--grid", help="points per axis: N or N,N,... (default: the scene's)")
     p.add_argument("--dbar", help="disturbance levels D[,D...] (fractions of each input's disturbance scale)")
     p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), help="with --levels: K levels evenly from 0 to X")
-    p.add_argument("--levels", type=validate.arg_int(1, 101))
-    p.add_argument("--out", required=True, help="output .npz")
+    p.add_argument("--levels", type=validate.arg_int(1, 101), help="with --dmax: how many dbar levels")
+    p.add_argument("--out", required=True, help="value file to write (.npz; the suffix is added if missing)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. v=1.0")
     p.add_argument("--scheme", default="weno3", choices=SCHEMES,
                    help="upwind derivatives (default weno3: eno2 matches hj-reachability \"medium\" but its "
                         "stencil switching can keep a solve from converging)")
-    p.add_argument("--integrator", default="rk2", choices=list(INTEGRATORS))
-    p.add_argument("--dissipation", default="global", choices=DISSIPATIONS)
-    p.add_argument("--boundary", default="extrapolate", choices=BOUNDARIES)
+    p.add_argument("--integrator", default="rk2", choices=list(INTEGRATORS), help="TVD Runge-Kutta order")
+    p.add_argument("--dissipation", default="global", choices=DISSIPATIONS,
+                   help="numerical Hamiltonian: Lax-Friedrichs with a global or per-point coefficient, or "
+                        "Godunov's exact upwind flux (systems whose H splits per axis)")
+    p.add_argument("--boundary", default="extrapolate", choices=BOUNDARIES,
+                   help="values beyond the grid's non-periodic edges")
     p.add_argument("--cfl", type=validate.arg_float(0.0, 1.0, lo_open=True), default=0.75,
                    help="time step as a fraction of the stable one (0, 1]; a solve needing over "
                         "reach.solver.MAX_STEPS steps is refused")
     p.add_argument("--tol", type=validate.arg_float(0.0, 10.0, lo_open=True), default=1e-3,
                    help="convergence: max |dV| over --window below this")
-    p.add_argument("--window", type=validate.arg_float(0.0, 1e4, lo_open=True, unit="s"), default=0.5, help="s")
+    p.add_argument("--window", type=validate.arg_float(0.0, 1e4, lo_open=True, unit="s"), default=0.5,
+                   help="s over which --tol is measured")
     p.add_argument("--max-horizon", type=validate.arg_float(0.0, 1e5, lo_open=True, unit="s"), default=60.0,
                    help="s; stop unconverged past this")
     p.add_argument("--horizon", type=validate.arg_float(0.0, 1e5, lo_open=True, unit="s"),
@@ -133,9 +137,9 @@ def register(subparsers) -> None:
     p.add_argument("--fused", default="on", choices=("on", "off"),
                    help="on CPU, run each RK stage as one C loop where the Hamiltonian splits per axis "
                         "(built with the system C compiler once per machine); off: torch ops")
-    p.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    p.add_argument("--dtype", default="float32", choices=("float32", "float64"), help="floating-point precision of V")
     p.add_argument("--threads", type=validate.arg_int(1, 1024), help="torch CPU threads")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=_run_reach)
 
     q = subparsers.add_parser("reach-plot", help="plot a BRT slice with optimal-disturbance arrows",
@@ -145,7 +149,7 @@ def register(subparsers) -> None:
                    help="fix an axis, e.g. theta=0 (repeat, or comma-separate, for more)")
     q.add_argument("--dbar", type=validate.arg_float(0.0, 1.0),
                    help="disturbance level (default: the largest in the file)")
-    q.add_argument("--out", required=True, help="output .png")
+    q.add_argument("--out", required=True, help="figure file to write (.png, .pdf or .svg; .png if no suffix)")
     q.add_argument("--arrows", type=validate.arg_int(0, 100), default=15, help="arrows per side (0: none)")
     q.add_argument("--lookahead", type=validate.arg_float(0.0, 60.0, lo_open=True, unit="s"), default=1.0,
                    help="s, for the arrow directions")

@@ -35,15 +35,8 @@ from crazy_safegil import validate
 from crazy_safegil.errors import UserError
 from crazy_safegil.reach import fused
 from crazy_safegil.reach.grid import Grid
+from crazy_safegil.reach.options import BOUNDARIES, DISSIPATIONS, INTEGRATORS, SCHEMES
 from crazy_safegil.reach.systems import System
-
-SCHEMES = ("first", "eno2", "weno3", "weno5")
-INTEGRATORS = {"rk1": ((0.0, 1.0),), "rk2": ((0.0, 1.0), (0.5, 0.5)),
-               "rk3": ((0.0, 1.0), (0.75, 0.25), (1.0 / 3.0, 2.0 / 3.0))}
-# The numerical Hamiltonian: Lax-Friedrichs with a global or per-point coefficient, or Godunov's
-# exact upwind flux for systems whose H splits per axis (System.separable_hamiltonian).
-DISSIPATIONS = ("global", "local", "godunov")
-BOUNDARIES = ("extrapolate", "away-from-zero", "constant")
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,9 @@ def register(sub) -> None:
                                                      "safegil+dagger, bc+filter, safegil+filter (default: all)")
     p.add_argument("--demos", default=None, help="demonstration counts K[,K...] (dubins 5,10,20,40; taxi 2,5,10,20)")
     p.add_argument("--seeds", type=validate.arg_int(1, 1000), default=None,
-                   help="training seeds per (method, demos, seed base) (10)")
+                   help="training seeds per (method, demos, seed base) (default: 10)")
     p.add_argument("--eval-states", type=validate.arg_int(1, 1_000_000), default=None,
-                   help="held-out evaluation starts per seed base (500)")
+                   help="held-out evaluation starts per seed base (default: 500)")
     bases = p.add_mutually_exclusive_group()
     bases.add_argument("--seed-bases", default=None,
                        help="B[,B...]: repeat the study for each seed base and report the spread (default 0)")
@@ -40,7 +40,8 @@ def register(sub) -> None:
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the tasks on Ray: alone, a local cluster of --jobs CPUs started for the study; "
                         "with HOST:PORT (or ray://HOST:PORT, or auto) an existing cluster")
-    p.add_argument("--out", default=None, help="results.json path (default out/study-SYSTEM/results.json)")
+    p.add_argument("--out", default=None, help="results file to write (.json; the table and figures go beside it; "
+                        "default out/study-SYSTEM/results.json)")
     p.add_argument("--value", default=None, help="use this value-function .npz instead of the cached computation")
     p.add_argument("--grid", default=None, help="value grid N,N,N (default dubins 51,51,36, taxi 81,5,61)")
     p.add_argument("--horizon", type=validate.arg_float(0.0, 1000.0, lo_open=True, unit="s"), default=None,
@@ -48,9 +49,9 @@ def register(sub) -> None:
     p.add_argument("--bc-steps", type=validate.arg_int(1, 10_000_000), default=1000,
                    help="BC gradient steps per training")
     p.add_argument("--rounds", type=validate.arg_int(1, 100), default=3, help="DAgger / DART rounds")
-    p.add_argument("--cache-dir", default="cache/reach")
-    p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--cache-dir", default="cache/reach", help="folder where solved value functions are kept")
+    p.add_argument("--no-plots", action="store_true", help="write no figures")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
 

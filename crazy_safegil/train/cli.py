@@ -8,7 +8,7 @@ from crazy_safegil import validate
 
 def register(subparsers) -> None:
     from crazy_safegil.dataset.observation import DEFAULT_FEATURES
-    from crazy_safegil.train.policy import TrainConfig
+    from crazy_safegil.train.config import TrainConfig
 
     d = TrainConfig()
     p = subparsers.add_parser(
@@ -17,7 +17,9 @@ def register(subparsers) -> None:
                     "Writes RUN_DIR/model.pt (state dict), config.json and curves.png. Default inputs: "
                     f"{','.join(DEFAULT_FEATURES)} (no absolute x: see crazy_safegil/dataset/observation.py).")
     p.add_argument("data", nargs="+", metavar="DATA_DIR", help="dataset folder(s) recorded with `safegil fly`")
-    p.add_argument("--out", required=True, metavar="RUN_DIR")
+    p.add_argument("--out", required=True, metavar="RUN_DIR",
+                   help="run folder to write (model.pt, config.json, curves.png); new, or one `safegil train` "
+                        "made, with --overwrite")
     p.add_argument("--epochs", type=validate.arg_int(1, 1_000_000), default=d.epochs,
                    help=f"passes over the training frames (default {d.epochs})")
     p.add_argument("--steps", type=validate.arg_int(1, 100_000_000), help="gradient steps instead of --epochs")
@@ -26,13 +28,15 @@ def register(subparsers) -> None:
     p.add_argument("--features", default=",".join(DEFAULT_FEATURES),
                    help="inputs: names x,y,z,vx,vy,vz,roll,pitch,yaw,d0..d7,seen_m,seen_ux,seen_uy or groups "
                         "tof,seen,state,pos,vel,att (default y,vx,vy,tof,seen)")
-    p.add_argument("--lr", type=validate.arg_float(0.0, 1.0, lo_open=True), default=d.lr)
-    p.add_argument("--batch-size", type=validate.arg_int(1, 1_000_000), default=d.batch_size)
+    p.add_argument("--lr", type=validate.arg_float(0.0, 1.0, lo_open=True), default=d.lr, help="Adam learning rate")
+    p.add_argument("--batch-size", type=validate.arg_int(1, 1_000_000), default=d.batch_size,
+                   help="frames per gradient step")
     p.add_argument("--weight-decay", type=validate.arg_float(0.0, 1.0), default=d.weight_decay,
                    help=f"L2 penalty on the weights (default {d.weight_decay:g})")
     p.add_argument("--val-frac", type=validate.arg_float(0.0, 1.0, hi_open=True), default=d.val_frac,
                    help="fraction of episodes held out")
-    p.add_argument("--seed", type=validate.arg_seed(), default=d.seed)
+    p.add_argument("--seed", type=validate.arg_seed(), default=d.seed,
+                   help="seeds the validation split, the initial weights and the batches")
     p.add_argument("--include-crashed", action="store_true", help="also learn from episodes that crashed")
     p.add_argument("--overwrite", action="store_true", help="replace an existing RUN_DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
