@@ -99,13 +99,22 @@ def _course(ax, scene, plt):
 
 
 def _value_slices(fig_path: Path, guidance: dict, dmax: float, cruise_m_s: float, plt) -> None:
+    fig = value_slices_figure(guidance, dmax, cruise_m_s)
+    fig.savefig(fig_path, dpi=110)
+    plt.close(fig)
+
+
+def value_slices_figure(guidance: dict, dmax: float, cruise_m_s: float):
     """The paper's Fig. 3 (top) per course: V(x, y, vx = cruise, vy = 0; dbar = dmax) with the d* it
-    injects there drawn as acceleration arrows."""
+    injects there drawn as acceleration arrows, every course on one colour scale. Returns the Figure."""
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
     from crazy_safegil.course import frames
     from crazy_safegil.course.scene import load_scene
     from crazy_safegil.guidance.runtime import GuidanceRuntime
 
-    fig, axes = plt.subplots(1, len(guidance), figsize=(4.2 * len(guidance), 3.4), constrained_layout=True)
+    fig, axes = plt.subplots(1, len(guidance), figsize=(4.2 * len(guidance), 3.8), constrained_layout=True)
     for ax, (name, gdir) in zip(np.atleast_1d(axes), guidance.items()):
         scene = load_scene(name)
         rt = GuidanceRuntime(gdir, scene)
@@ -122,30 +131,100 @@ def _value_slices(fig_path: Path, guidance: dict, dmax: float, cruise_m_s: float
         axx, ayy = frames.planar_acceleration(d[:, 0], d[:, 1])
         ax.quiver(qx.ravel(), qy.ravel(), axx, ayy, scale=40, width=0.004, color="k")
         _course(ax, scene, plt)
-        ax.set_title(f"{name}: V (m), d* arrows; vx {cruise_m_s} m/s", fontsize=9)
-    fig.colorbar(im, ax=axes, shrink=0.8)
-    fig.savefig(fig_path, dpi=110)
-    plt.close(fig)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(f"{name}: V and d*; vx {cruise_m_s} m/s", fontsize=9)
+    fig.colorbar(im, ax=axes, shrink=0.8, label="V (m): < 0 fails")
+    fig.legend(handles=[Line2D([], [], color="k", lw=1.2, label="V = 0 (edge of the safe set)"),
+                        Line2D([], [], color="k", ls="none", marker=r"$\rightarrow$", markersize=12,
+                               label="d* (acceleration it causes)")],
+               loc="outside lower center", ncol=2, fontsize=8)
+    return fig
 
 
-def _trajectories(fig_path: Path, res: DemoResult, plt) -> None:
-    """The paper's Fig. 7: the flights of each method (first pilot, first seed, the table's count) per course."""
+TRAJECTORY_METHODS = ("BC", "SAFE-GIL", "BC + filter")
+
+
+def trajectories_figure(res: DemoResult):
+    """The paper's Fig. 7: the flights of each method that was flown (first pilot, first seed, the
+    table's count) per course, a crashed flight's last point marked x (a crashed drone is held
+    where it crashed, so its last recorded point is where it hit). Returns the Figure."""
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
     from crazy_safegil.course.scene import load_scene
 
-    methods = ["BC", "SAFE-GIL", "BC + filter"]
-    fig, axes = plt.subplots(len(methods), len(EVAL_SCENES), figsize=(4.2 * len(EVAL_SCENES), 2.9 * len(methods)),
+    methods = [m for m in TRAJECTORY_METHODS if any(m in by for by in res.trajectories.values())]
+    fig, axes = plt.subplots(max(1, len(methods)), len(EVAL_SCENES),
+                             figsize=(4.2 * len(EVAL_SCENES), 2.9 * max(1, len(methods)) + 0.4),
                              constrained_layout=True, squeeze=False)
     for row, label in enumerate(methods):
         for col, s in enumerate(EVAL_SCENES):
             ax = axes[row, col]
-            scene = load_scene(s)
-            _course(ax, scene, plt)
-            xy = np.array(res.trajectories.get(s, {}).get(label, []))
-            for i in range(xy.shape[1] if xy.ndim == 3 else 0):
+            _course(ax, load_scene(s), plt)
+            flown = res.trajectories.get(s, {}).get(label, {})
+            xy = np.array(flown.get("xy", []))
+            n = xy.shape[1] if xy.ndim == 3 else 0
+            for i in range(n):
                 ax.plot(xy[:, i, 0], xy[:, i, 1], color=COLOURS.get(label, "k"), lw=0.6, alpha=0.5)
-            ax.set_title(f"{label}, {s} ({'unseen' if s in UNSEEN else 'seen'})", fontsize=9)
+            crashed = [i for i, o in enumerate(flown.get("outcome", [])[:n]) if o == "crash"]
+            if crashed:
+                ax.plot(xy[-1, crashed, 0], xy[-1, crashed, 1], "x", color="red", ms=6, mew=1.5, ls="none",
+                        label="crash")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
+            ax.set_title(f"{label}, {s} ({'unseen' if s in UNSEEN else 'seen'}): {n} flights, "
+                         f"{len(crashed)} crashed", fontsize=9)
+    handles = [Line2D([], [], color=COLOURS.get(m, "k"), lw=1.5, label=m) for m in methods]
+    handles.append(Line2D([], [], color="red", marker="x", ls="none", mew=1.5, label="crash"))
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=9)
+    return fig
+
+
+def _trajectories(fig_path: Path, res: DemoResult, plt) -> None:
+    fig = trajectories_figure(res)
     fig.savefig(fig_path, dpi=100)
     plt.close(fig)
+
+
+def value_distribution_figure(res: DemoResult):
+    """V of the collected data's states, unguided against guided (the paper's Fig. 5 right)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
+    for m, label in (("bc", "unguided (BC data)"), ("safegil", "guided (SAFE-GIL data)")):
+        v = np.array(res.data_values.get(m, []))
+        if len(v):
+            ax.hist(np.clip(v, -0.5, 2.0), bins=50, alpha=0.6, density=True, label=f"{label}, mean {v.mean():.2f} m",
+                    color=COLOURS[METHOD_LABELS[m]])
+    ax.set_xlabel("V(x; 0) of the recorded states (m), < 0 fails")
+    ax.set_ylabel("density (1/m)")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def collisions_figure(res: DemoResult):
+    """The collision rate on the unseen courses against the demonstrations per training scene,
+    per method, with the pooled 95 % nested-bootstrap interval (within 0-100 %)."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
+    curve = res.pooled["curve"]
+    for i, (m, by_k) in enumerate(curve.items()):
+        ks = sorted(by_k, key=int)
+        mean = np.array([by_k[k]["mean"] for k in ks]) * 100
+        err = np.array([[by_k[k]["mean"] - max(by_k[k]["lo"], 0), min(by_k[k]["hi"], 1) - by_k[k]["mean"]]
+                        for k in ks]).T * 100
+        x = np.array([int(k) for k in ks]) + (i - 0.5) * 0.08      # side by side, not on top of each other
+        ax.errorbar(x, mean, yerr=err, marker="o", capsize=3, label=METHOD_LABELS[m], color=COLOURS[METHOD_LABELS[m]],
+                    clip_on=False)
+    ax.set_xticks([int(k) for k in sorted({int(k) for by_k in curve.values() for k in by_k})])
+    ax.set_ylim(0, 100)
+    ax.set_xlabel("demonstrations per training scene")
+    ax.set_ylabel("collision rate on unseen courses (%)\nlower is better")
+    ax.set_title("pooled over pilots; 95 % nested bootstrap", fontsize=9)
+    ax.legend()
+    return fig
 
 
 def _diagnostics_markdown(res: DemoResult) -> list[str]:
@@ -185,32 +264,10 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
     _trajectories(out / "trajectories.png", res, plt)
     if guidance:
         _value_slices(out / "value_slices.png", guidance, max(cfg.dmax, 1e-3), PilotStyle().cruise_m_s, plt)
-    # Value distribution of the collected data (the paper's Fig. 5 right).
-    fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
-    for m, label in (("bc", "unguided (BC data)"), ("safegil", "guided (SAFE-GIL data)")):
-        v = np.array(res.data_values.get(m, []))
-        if len(v):
-            ax.hist(np.clip(v, -0.5, 2.0), bins=50, alpha=0.6, density=True, label=f"{label}, mean {v.mean():.2f} m")
-    ax.set_xlabel("V(x; 0) of the recorded states (m)")
-    ax.legend(fontsize=8)
-    fig.savefig(out / "value_distribution.png", dpi=110)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(5, 3.2), constrained_layout=True)
-    curve = res.pooled["curve"]
-    for i, (m, by_k) in enumerate(curve.items()):
-        ks = sorted(by_k, key=int)
-        mean = np.array([by_k[k]["mean"] for k in ks]) * 100
-        err = np.array([[by_k[k]["mean"] - max(by_k[k]["lo"], 0), min(by_k[k]["hi"], 1) - by_k[k]["mean"]]
-                        for k in ks]).T * 100
-        x = np.array([int(k) for k in ks]) + (i - 0.5) * 0.08      # side by side, not on top of each other
-        ax.errorbar(x, mean, yerr=err, marker="o", capsize=3, label=METHOD_LABELS[m], color=COLOURS[METHOD_LABELS[m]])
-    ax.set_xticks([int(k) for k in sorted(next(iter(curve.values())), key=int)])
-    ax.set_xlabel("demonstrations per training scene")
-    ax.set_ylabel("collision rate on unseen courses (%)")
-    ax.set_title("pooled over pilots; 95 % nested bootstrap", fontsize=9)
-    ax.legend()
-    fig.savefig(out / "collisions_vs_demos.png", dpi=110)
-    plt.close(fig)
+    for fig, name in ((value_distribution_figure(res), "value_distribution.png"),
+                      (collisions_figure(res), "collisions_vs_demos.png")):
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
     tiny = cfg == DemoConfig.tiny()
     pilots = ", ".join(str(p["pilot"]) for p in res.pilots)
     lines = [

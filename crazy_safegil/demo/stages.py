@@ -375,7 +375,7 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
     for (p, label, sc, k, s, d), r in flown.items():
         res.runs.append(_run_entry(p, label, sc, k, s, d, r))
         if "xy" in r:
-            res.trajectories.setdefault(sc, {})[label] = r["xy"]
+            res.trajectories.setdefault(sc, {})[label] = {"xy": r["xy"], "outcome": r["outcome"]}   # crashes marked
     res.pooled = pooled.summary(res.runs, cfg)
     progress.stage("report")
     report.write_report(res, cfg, out, guidance)

@@ -53,6 +53,15 @@ def _bases(row: dict, f: str, digits: int = 2) -> str:
     return " / ".join("-" if v is None else f"{v:.{digits}f}" for v in vals)
 
 
+def _a_better(result: dict, p: dict) -> int:
+    """Pairs in which a beat b on p's metric: stats.paired counts a strictly lower; for a metric
+    where higher is better, that count of b against a."""
+    if BETTER.get(p["metric"], "lower") == "lower":
+        return p["a_lower"]
+    from crazy_safegil.study.stats import paired
+    return next(q["a_lower"] for q in paired(result["runs"], p["b"], p["a"], p["metric"]) if q["demos"] == p["demos"])
+
+
 def markdown(result: dict, command: str) -> str:
     cfg, ex = result["config"], result["execution"]
     sysname = cfg["system"]
@@ -80,14 +89,20 @@ def markdown(result: dict, command: str) -> str:
                                                       for r in result["summary"])]
     if result.get("paired"):
         lines += ["", "## Paired by seed (same seed base, demonstration starts and seed)", "",
-                  "| comparison | metric | demos | mean a | mean b | a / b | a - b [95 %] | a lower |",
+                  "'a better': in how many pairs a was strictly better than b (lower collision rate or "
+                  "cost, higher goal rate).", "",
+                  "| comparison | metric | demos | mean a | mean b | a / b | a - b [95 %] | a better |",
                   "|---|---|---|---|---|---|---|---|"]
         for p in result["paired"]:
             ratio = "-" if p["ratio"] is None else f"{p['ratio']:.2f}"
             dg = digits if p["metric"] == "cost" else 2
-            lines.append(f"| {p['a']} vs {p['b']} | {p['metric']} | {p['demos']} | {p['a_mean']:.{dg}f} | "
-                         f"{p['b_mean']:.{dg}f} | {ratio} | {p['diff']:+.{dg}f} [{p['diff_lo']:+.{dg}f}, "
-                         f"{p['diff_hi']:+.{dg}f}] | {p['a_lower']}/{p['pairs']} |")
+            better = BETTER.get(p["metric"], "lower")
+            # a difference of two rates lies in [-1, 1]; the symmetric t-interval can cross that
+            lo, hi = (max(p["diff_lo"], -1.0), min(p["diff_hi"], 1.0)) if p["metric"].endswith("_rate") \
+                else (p["diff_lo"], p["diff_hi"])
+            lines.append(f"| {p['a']} vs {p['b']} | {p['metric']} ({better} is better) | {p['demos']} | "
+                         f"{p['a_mean']:.{dg}f} | {p['b_mean']:.{dg}f} | {ratio} | {p['diff']:+.{dg}f} "
+                         f"[{lo:+.{dg}f}, {hi:+.{dg}f}] | {_a_better(result, p)}/{p['pairs']} |")
     if result.get("ablation"):
         rows = [r for r in result["ablation"] if "demos" not in r]
         lines += ["", f"## Disturbance bound (SAFE-GIL, mean over demos {cfg['demos']}, seeds and bases)", "",
@@ -102,7 +117,9 @@ def markdown(result: dict, command: str) -> str:
         for r in per:
             lines.append(f"| {r['dmax']:g} | {r['demos']} | {_ci(r, 'collision_rate')} | {_ci(r, 'goal_rate')} | "
                          f"{_ci(r, 'cost', digits)} |")
-    lines += ["", "Noise magnitudes: " + "; ".join(f"{k}: {v}" for k, v in cfg["noise"].items()), "",
+    # a magnitude belongs to each method built on it (safegil+dagger uses safegil's and dagger's)
+    ran = {part for r in result["runs"] for part in r["method"].split("+")} | {"units"}
+    lines += ["", "Noise magnitudes: " + "; ".join(f"{k}: {v}" for k, v in cfg["noise"].items() if k in ran), "",
               f"<!-- written by {MADE_BY} -->", ""]         # files.made_here: a rerun may replace it
     return "\n".join(lines)
 
@@ -114,10 +131,26 @@ def _plt():
     return plt
 
 
-def curves(result: dict, methods: list, path: Path) -> None:
+# Which way each metric is good: the axis labels and the paired table say so.
+BETTER = {"collision_rate": "lower", "goal_rate": "higher", "timeout_rate": "lower", "cost": "lower"}
+
+
+def _rate_label(f: str, taxi: bool) -> str:
+    name = {"collision_rate": "excursion rate" if taxi else "collision rate"}.get(f, f.replace("_", " "))
+    return f"{name} (fraction)\n{BETTER[f]} is better"
+
+
+def _cost_label(taxi: bool) -> str:
+    unit = "mean sq. distance to centre line (m²)" if taxi else "cost of safe trajectories (m·steps)"
+    return f"{unit}\n{BETTER['cost']} is better"
+
+
+def curves_figure(result: dict, methods: list):
+    """Collision (excursion) rate and cost against demonstrations of `methods` that ran, each with
+    its 95 % interval over seeds; a rate's axis and interval are within [0, 1]. Returns the Figure."""
     plt = _plt()
     taxi = result["config"]["system"] == "taxi"
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.7), constrained_layout=True)
     for m in methods:
         rows = [r for r in result["summary"] if r["method"] == m]
         if not rows:
@@ -126,10 +159,13 @@ def curves(result: dict, methods: list, path: Path) -> None:
         for ax, f in zip(axes, ("collision_rate", "cost")):
             mu, lo, hi = (np.array([np.nan if r[f"{f}_{s}"] is None else r[f"{f}_{s}"] for r in rows])
                           for s in ("mean", "lo", "hi"))
-            ax.plot(k, mu, "o-", color=COLORS[m], label=m)
+            if f.endswith("_rate"):     # the t-interval is symmetric and crosses bounds a rate cannot
+                lo, hi = np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0)
+            ax.plot(k, mu, "o-", color=COLORS[m], label=m, clip_on=False)   # a rate of 0 shows whole
             ax.fill_between(k, lo, hi, color=COLORS[m], alpha=0.15)   # 95 % interval over seeds
-    axes[0].set_ylabel("excursion rate" if taxi else "collision rate")
-    axes[1].set_ylabel("mean sq. distance to centre line (m²)" if taxi else "cost of safe trajectories")
+    axes[0].set_ylabel(_rate_label("collision_rate", taxi))
+    axes[0].set_ylim(0.0, 1.0)
+    axes[1].set_ylabel(_cost_label(taxi))
     ks = sorted({r["demos"] for r in result["summary"]})
     for ax in axes:
         ax.set_xlabel("demonstrations"); ax.grid(alpha=0.3)
@@ -139,7 +175,8 @@ def curves(result: dict, methods: list, path: Path) -> None:
         ax.get_xaxis().set_major_formatter(plt.matplotlib.ticker.ScalarFormatter())
         ax.get_xaxis().set_minor_formatter(plt.matplotlib.ticker.NullFormatter())
     axes[0].legend(fontsize=8)
-    fig.tight_layout(); _save(fig, path)
+    fig.suptitle("mean over seeds; band: 95 % t-interval over seeds (a rate's within [0, 1])", fontsize=9)
+    return fig
 
 
 def _scene_background(ax, vf, env, system):
@@ -182,7 +219,9 @@ def trajectories(ill: dict, vf, env, system: str, path: Path, what: str) -> None
     fig.tight_layout(); _save(fig, path)
 
 
-def value_hist(result: dict, path: Path) -> None:
+def value_hist_figure(result: dict):
+    """The density of V*(x; 0) (m) over the demonstration states of each data-collecting method
+    that ran. Returns the Figure."""
     from crazy_safegil.study.runner import DEFAULTS
     plt = _plt()
     lo, hi, nb = DEFAULTS[result["config"]["system"]]["hist"]
@@ -195,8 +234,10 @@ def value_hist(result: dict, path: Path) -> None:
         h = np.sum(h, 0).astype(float)
         h /= h.sum() * (edges[1] - edges[0])
         ax.stairs(h, edges, label=m, color=COLORS[m])
-    ax.set_xlabel("V*(x; 0) of demonstration states"); ax.set_ylabel("density"); ax.legend(fontsize=8)
-    fig.tight_layout(); _save(fig, path)
+    ax.set_xlabel("V*(x; 0) of demonstration states (m), < 0 fails"); ax.set_ylabel("density (1/m)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
 
 
 def camera_samples(cam_cfg: dict, path: Path) -> None:
@@ -244,6 +285,18 @@ def _save(fig, path: Path) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def figure_groups(present: set) -> dict:
+    """The curve figures worth writing for the methods that ran, each with the methods it draws:
+    fig_safety when BC or SAFE-GIL ran; another group only when one of its own methods (beyond BC
+    and SAFE-GIL, its reference lines) ran, so no figure repeats fig_safety."""
+    out = {}
+    for name, ms in GROUPS.items():
+        own = set(ms) if name == "fig_safety.png" else set(ms) - set(GROUPS["fig_safety.png"])
+        if present & own:
+            out[name] = [m for m in ms if m in present]
+    return out
+
+
 def check_out(out: str | Path) -> Path:
     """Where write() may put results.json and the .md beside it: new files, or ones a study wrote
     (crazy_safegil/files.py check_output_file). Call it before the study runs."""
@@ -262,13 +315,11 @@ def write(result: dict, out: Path, command: str) -> list[Path]:
     md = d / (out.stem + ".md")
     atomic_write_bytes(md, markdown(result, command).encode())
     files.append(md)
-    present = {r["method"] for r in result["summary"]}
-    for name, ms in GROUPS.items():
-        if present & set(ms):
-            curves(result, [m for m in ms if m in present], d / name)
-            files.append(d / name)
+    for name, ms in figure_groups({r["method"] for r in result["summary"]}).items():
+        _save(curves_figure(result, ms), d / name)
+        files.append(d / name)
     if any(r["method"] in ("bc", "safegil") for r in result["runs"]):
-        value_hist(result, d / "fig_values.png"); files.append(d / "fig_values.png")
+        _save(value_hist_figure(result), d / "fig_values.png"); files.append(d / "fig_values.png")
     if result["config"]["observation"]["observation"] == "camera":
         camera_samples(result["config"]["observation"], d / "fig_camera.png")
         files.append(d / "fig_camera.png")
