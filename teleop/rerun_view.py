@@ -1,8 +1,10 @@
 """The rerun view of a flight: course, drone, path, ToF rays and row, sticks, disturbance, value.
 
 `FlightView` writes an `.rrd` file (with its blueprint: the layout, a Z-up 3D view of the
-course) and, with `spawn`, streams to a live viewer as well. Only recorded frames are shown,
-on three timelines: `flight_time` (the drone's clock, s since its boot), `episode` and
+course) and, with `spawn`, streams to a live viewer as well: one `spawn_viewer` starts, listening on
+127.0.0.1 only (rerun's own spawn listens on 0.0.0.0, where anyone on the pilot's network could read
+the flight), and only where a window can open; else `live_note` says why and the file is all.
+Only recorded frames are shown, on three timelines: `flight_time` (the drone's clock, s since its boot), `episode` and
 `frame` (the dataset's episode_index and frame_index). Entity paths:
 
     world                                         Z up (the Crazyflie world frame: x forward, y left)
@@ -26,7 +28,16 @@ An error in a send is raised by the next call.
 """
 from __future__ import annotations
 
+import logging
 import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +47,12 @@ import rerun.blueprint as rrb
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.teleop.offthread import CallQueue, no_pause
 
+log = logging.getLogger(__name__)
+
+VIEWER_PORT = 9876           # rerun's default: a viewer the user already runs there is used
+VIEWER_START_S = 10.0        # a viewer not listening by then is given up (the flight is recorded anyway)
+LIVE_FLUSH_S = 5.0           # a closed or stuck viewer must not hold the session at its end
+FILE_FLUSH_S = 60.0
 TOF_FOV_DEG = 45.0
 LIVE_EVERY = 10              # frames per batch to a live viewer (10 Hz at 100 Hz)
 DRONE_HALF_SIZE_M = (0.05, 0.05, 0.015)
@@ -52,6 +69,72 @@ def _zone_colour(i: int, zones: int) -> tuple[int, int, int]:
     """Left zone yellow to right zone purple."""
     f = i / max(zones - 1, 1)
     return (round(250 - 150 * f), round(200 - 160 * f), round(0 + 200 * f))
+
+
+class ViewerUnavailable(RuntimeError):
+    """No live viewer: the message says why, in a few words."""
+
+
+def display_available() -> bool:
+    """Whether a viewer window can open: on Linux and the BSDs only with an X11 or Wayland display
+    (without one the viewer fails in winit and its SDK waits for it without end)."""
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _listening(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def spawn_viewer(port: int = VIEWER_PORT, timeout_s: float = VIEWER_START_S, window: bool = True
+                 ) -> tuple[str, subprocess.Popen | None]:
+    """Start a rerun viewer listening on 127.0.0.1:port only; (its gRPC URL, its process) once it
+    listens (a viewer already listening there is used as it is: process None). ViewerUnavailable
+    when there is no display, no `rerun` executable, or it does not listen within timeout_s.
+    window=False starts the server only (`rerun --serve-grpc`: a viewer connects later), which needs
+    no display."""
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    if window and not display_available():
+        raise ViewerUnavailable("no display")
+    if _listening(port):
+        return url, None
+    # The SDK's own rerun first: a viewer of another version may not read its stream.
+    beside = Path(sys.executable).parent / ("rerun.exe" if sys.platform == "win32" else "rerun")
+    exe = str(beside) if beside.exists() else shutil.which("rerun")
+    if exe is None:
+        raise ViewerUnavailable("no rerun viewer found (pip install rerun-sdk puts `rerun` beside python)")
+    mode = ["--expect-data-soon"] if window else ["--serve-grpc"]
+    proc = subprocess.Popen([exe, *mode, "--bind", "127.0.0.1", "--port", str(port), "--memory-limit", "75%"],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "RERUN_APP_ONLY": "true"},
+                            start_new_session=True)     # the viewer stays open after the flight, as rr.spawn's
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if _listening(port):
+            return url, proc
+        if proc.poll() is not None:
+            raise ViewerUnavailable(f"the rerun viewer exited (status {proc.returncode})")
+        time.sleep(0.05)
+    stop_viewer(proc)
+    raise ViewerUnavailable(f"the rerun viewer did not listen on 127.0.0.1:{port} within {timeout_s:.0f} s")
+
+
+def stop_viewer(proc: subprocess.Popen) -> None:
+    """Kill a viewer spawn_viewer started, with its own children (pip's `rerun` is a wrapper that
+    runs the binary in a child process)."""
+    if sys.platform == "win32":
+        proc.kill()
+    else:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    proc.wait(5)
 
 
 def blueprint(scene: Scene) -> rrb.Blueprint:
@@ -86,6 +169,7 @@ class FlightView:
         self._rows: list[tuple] = []
         self._series: dict[str, list[float]] = {}
         self._live_sent = 0
+        self.live_note: str | None = None    # why a live viewer was asked for and is not there
         # Set by the app that runs a real-time loop beside the view (offthread.IdleWindow.pause):
         # called before each send and between an episode's entities.
         self.pause = no_pause
@@ -106,8 +190,14 @@ class FlightView:
             Path(rrd_path).parent.mkdir(parents=True, exist_ok=True)
             self.rec.save(str(rrd_path), default_blueprint=bp)
         if spawn:
-            self.live = rr.RecordingStream(application_id)
-            self.live.spawn(default_blueprint=bp)
+            try:
+                url, _ = spawn_viewer()
+            except ViewerUnavailable as exc:
+                self.live_note = f"{exc}: recording to {rrd_path}, open it with `rerun {rrd_path}`" \
+                    if rrd_path is not None else f"{exc}: no live view"
+            else:
+                self.live = rr.RecordingStream(application_id)
+                self.live.connect_grpc(url, default_blueprint=bp)
         for stream in self._streams():
             self._log_scene(stream)
 
@@ -242,6 +332,26 @@ class FlightView:
     def close(self) -> None:
         self.end_episode()
         self._sends.drain()
-        for stream in self._streams():
-            stream.flush()
-            stream.disconnect()
+        if self.live is not None:
+            self._close_live()
+        if self.rec is not None:
+            self.rec.flush(timeout_sec=FILE_FLUSH_S)
+            self.rec.disconnect()
+
+    def _close_live(self) -> None:
+        """The live stream's last frames and its close, on a thread of their own under a bound: a
+        viewer frozen mid-flight holds rerun's flush and disconnect without end."""
+        def close():
+            try:
+                self.live.flush(timeout_sec=LIVE_FLUSH_S)
+            except Exception as exc:  # noqa: BLE001 - the file has it all
+                log.warning("the live viewer did not take all of the flight within %.0f s (%s): it is all in the "
+                            "recording file", LIVE_FLUSH_S, exc)
+            self.live.disconnect()
+
+        t = threading.Thread(target=close, name="rerun-live-close", daemon=True)
+        t.start()
+        t.join(2 * LIVE_FLUSH_S)
+        if t.is_alive():
+            log.warning("the live viewer does not answer: left behind")
+            rr.unregister_shutdown()     # rerun's exit handler would wait on it too

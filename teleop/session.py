@@ -5,6 +5,7 @@ would have recorded with the same settings.
 from __future__ import annotations
 
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,6 +90,8 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
         if rrd_path is None:
             rrd_path = Path(out) / "rerun" / f"flight-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
         view_ = FlightView(cfg.scene, rrd_path, spawn=view)
+        if view_.live_note is not None:
+            print(view_.live_note, file=sys.stderr, flush=True)
         if hud:
             from crazy_safegil.teleop.hud import Hud
 
