@@ -11,7 +11,9 @@ twice, and flies both:
 - `privileged`: the memory's three inputs replaced by what a perfect map would give: the
   clearance (m) from the state estimate's (x, y) to the nearest cylinder's surface, and the unit
   vector (world frame) towards that cylinder's centre. No drone has this input; it exists here
-  only to tell perception from data.
+  only to tell perception from data;
+- `position`: the default inputs and the state estimate's x (m): the policy knows how far along
+  the course it is, so it can tell the goal box (where the pilot stops) from a cylinder ahead.
 
 Nothing else differs, so if a method's collisions fall with the privileged input, its data held the
 recoveries and its inputs could not tell it when to use them; if they stay, the data lacks them.
@@ -19,8 +21,10 @@ recoveries and its inputs could not tell it when to use them; if they stay, the 
     .venv/bin/python benchmarks/demo_inputs.py [--cache DIR] [--pilot-seed-base N] [--eval-seed-base N]
                                                [--seeds 10] [--json OUT]
 
-A cache from `make demo` (out/demo/cache) skips the guidance and collection stages; a cold one
-builds them first (about 2 min). With make demo's cache, 3-4 min on 2 cores at the defaults.
+One pilot: --pilot-seed-base N is that pilot's seed (the demo's pilot p of base B is B + 1000 p),
+trained at the demo's table count (5 demonstrations per training scene). A cache from `make demo`
+(cache/demo) skips the guidance and collection stages; a cold one builds them first (about 2 min).
+With make demo's cache, 3-4 min on 2 cores.
 """
 from __future__ import annotations
 
@@ -38,15 +42,15 @@ from crazy_safegil.course.scene import Scene, load_scene
 from crazy_safegil.dataset.observation import SOURCES
 from crazy_safegil.dataset.tofmemory import FEATURES as MEMORY_NAMES
 from crazy_safegil.demo import stages
-from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, UNSEEN, DemoConfig
+from crazy_safegil.demo.config import EVAL_SCENES, TRAIN_SCENES, DemoConfig
 from crazy_safegil.export.evaluate import fly_batch_many
 from crazy_safegil.export.onboard import TorchPolicyApp
 from crazy_safegil.study.stats import mean_ci
-from crazy_safegil.train.policy import fit, load_demonstrations
+from crazy_safegil.train.policy import fit_many, load_demonstrations
 
 MEMORY_COLUMNS = [SOURCES.index(f) for f in MEMORY_NAMES]
 _X, _Y = SOURCES.index("x"), SOURCES.index("y")
-INPUTS = ("memory", "privileged")
+INPUTS = ("memory", "privileged", "position")
 
 
 def privileged_memory(x_m: np.ndarray, y_m: np.ndarray, scene: Scene) -> np.ndarray:
@@ -77,11 +81,11 @@ class PrivilegedPolicyApp(TorchPolicyApp):
 
 
 def demonstrations(method: str, cfg: DemoConfig, cache: Path, progress: stages.Progress, privileged: bool):
-    """The demo's training data of one method (its largest demonstration count), as training sees it."""
+    """The demo's training data of one method and pilot (the table's demonstration count), as training sees it."""
     guided = method == "safegil"
     dirs = [stages.collect(s, cfg.dmax if guided else 0.0, cfg.pilot_seed_base,
                            stages.guidance_for(s, cfg, cache, progress), cfg, cache, progress) for s in TRAIN_SCENES]
-    demos = load_demonstrations([str(d) for d in dirs], max_episodes=max(cfg.demos))
+    demos = load_demonstrations([str(d) for d in dirs], max_episodes=cfg.table_demos)
     if privileged:
         scenes = {s: load_scene(s) for s in TRAIN_SCENES}
         for gid, ep in enumerate(demos.episodes):
@@ -91,18 +95,20 @@ def demonstrations(method: str, cfg: DemoConfig, cache: Path, progress: stages.P
     return demos
 
 
-def run(cfg: DemoConfig, cache: Path, methods=("bc", "safegil")) -> dict:
+def run(cfg: DemoConfig, cache: Path, methods=("bc", "safegil"), inputs=INPUTS, courses=EVAL_SCENES) -> dict:
     """{method: {input: {course: {"collision": [per seed], "goal": [per seed]}}}}"""
     progress = stages.Progress()
     out: dict = {}
     for method in methods:
-        for inp in INPUTS:
+        for inp in inputs:
             demos = demonstrations(method, cfg, cache, progress, inp == "privileged")
             tcfgs = [stages.train_config(cfg, s) for s in range(cfg.seeds)]
+            if inp == "position":           # the default inputs and x: where along the course the drone is
+                tcfgs = [replace(t, features=("x", *t.features)) for t in tcfgs]
             tcfg = tcfgs[0]
-            models = [fit(demos, t, progress=None)[0].eval() for t in tcfgs]
+            models = [m.eval() for m, _ in fit_many([demos] * len(tcfgs), tcfgs, progress=None)]
             cell = out.setdefault(method, {}).setdefault(inp, {})
-            for course in EVAL_SCENES:
+            for course in courses:
                 scene = load_scene(course)
                 apps = [PrivilegedPolicyApp(m, tcfg.features, scene) if inp == "privileged"
                         else TorchPolicyApp(m, tcfg.features, scene.flight_height_m) for m in models]
@@ -118,31 +124,33 @@ def table(res: dict) -> str:
     def pct(v):
         m, lo, hi = mean_ci(v)
         return f"{100 * m:.0f} [{100 * max(lo, 0.0):.0f}, {100 * min(hi, 1.0):.0f}]"   # a rate's bounds
-    cols = " | ".join(f"{c} collision | {c} goal" for c in EVAL_SCENES)
-    head = f"| method | input | {cols} | unseen collision |"
-    rows = [head, "|" + "---|" * (3 + 2 * len(EVAL_SCENES))]
+    courses = [c for c in EVAL_SCENES if c in next(iter(next(iter(res.values())).values()))]
+    cols = " | ".join(f"{c} collision | {c} goal" for c in courses)
+    head = f"| method | input | {cols} |"
+    rows = [head, "|" + "---|" * (2 + 2 * len(courses))]
     for method, by_input in res.items():
         for inp, cell in by_input.items():
-            unseen = np.mean([cell[c]["collision"] for c in UNSEEN], 0)
             rows.append(f"| {method} | {inp} | " + " | ".join(f"{pct(cell[c]['collision'])} | {pct(cell[c]['goal'])}"
-                                                             for c in EVAL_SCENES) + f" | {pct(unseen)} |")
+                                                             for c in courses) + " |")
     return "\n".join(rows)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--cache", default="out/demo/cache", help="the demo's cache (default: make demo's)")
+    ap.add_argument("--cache", default="cache/demo", help="the demo's cache (default: make demo's)")
     d = DemoConfig()
     ap.add_argument("--pilot-seed-base", type=int, default=d.pilot_seed_base)
     ap.add_argument("--eval-seed-base", type=int, default=d.eval_seed_base)
     ap.add_argument("--seeds", type=int, default=d.seeds)
     ap.add_argument("--json", default=None, help="also write the per-seed rates here")
+    ap.add_argument("--inputs", default=",".join(INPUTS), help=f"which inputs (default {','.join(INPUTS)})")
+    ap.add_argument("--courses", default=",".join(EVAL_SCENES), help="which courses to fly (default all)")
     a = ap.parse_args()
     cfg = replace(d, pilot_seed_base=a.pilot_seed_base, eval_seed_base=a.eval_seed_base, seeds=a.seeds)
     t0 = time.perf_counter()
-    res = run(cfg, Path(a.cache))
-    print(f"pilot seed base {cfg.pilot_seed_base}, eval seed base {cfg.eval_seed_base}, {cfg.seeds} seeds x "
-          f"{cfg.trials} flights, {max(cfg.demos)} demonstrations per training scene; {time.perf_counter() - t0:.0f} s")
+    res = run(cfg, Path(a.cache), inputs=tuple(a.inputs.split(",")), courses=tuple(a.courses.split(",")))
+    print(f"pilot {cfg.pilot_seed_base}, eval seed base {cfg.eval_seed_base}, {cfg.seeds} seeds x {cfg.trials} "
+          f"flights, {cfg.table_demos} demonstrations per training scene; {time.perf_counter() - t0:.0f} s")
     print(table(res))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
