@@ -202,7 +202,7 @@ class TeleopApp:
         self._last_ts = None
         self._low_batt_s = 0.0           # how long the battery has read low (s of loop periods)
         self.ending: str | None = None   # why the session ends early: quit, low_battery,
-        #                   link_lost, takeoff_failed, error, SIGINT, SIGTERM (None: it ran its episodes)
+        #   link_lost, takeoff_failed, no_frames, error, SIGINT, SIGTERM (None: it ran its episodes)
         self._pending_open = False
         self._descent: landing.Descent | None = None
         self._z_sp = 0.0                 # the last height setpoint sent (m)
@@ -210,6 +210,10 @@ class TeleopApp:
         self.link_lost = False
         self._lost_s = 0.0               # how long the link has been lost (s of loop periods)
         self._failed_takeoffs = 0        # take-offs in a row that crashed before flying
+        # Episodes begun, kept or not: each takes the next seed, so one dropped for having no frame
+        # does not hand its seed on (nor does a lockstep simulator fly that empty episode again).
+        self._begun = 0
+        self._empty_in_a_row = 0
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> list[EpisodeSummary]:
@@ -568,7 +572,7 @@ class TeleopApp:
                 and not self.link_lost:
             if not self._drone_reset(obs):
                 return                       # the loop keeps sending stop setpoints meanwhile
-            seed = self.cfg.seed + len(self.episodes)
+            seed = self.cfg.seed + self._begun
             self.pilot.new_episode(seed)
             self.z_target = self.cfg.scene.flight_height_m
             self._set_state(State.TAKEOFF)
@@ -632,8 +636,10 @@ class TeleopApp:
             return
         guided = self.guidance_on and self._guided is not None
         index = len(self.episodes)
+        seed = self.cfg.seed + self._begun
+        self._begun += 1
         if self.writer:
-            index = self.writer.begin_episode(self.cfg.scene.name, self.pilot.name, self.cfg.seed + len(self.episodes),
+            index = self.writer.begin_episode(self.cfg.scene.name, self.pilot.name, seed,
                                               guided, self.cfg.dmax if guided else 0.0)
         self._ep = {"index": index, "frames": 0, "t0_ms": None, "xy": [], "values": [],
                     "link_lost_frames": 0, "last_wall": time.perf_counter()}
@@ -650,11 +656,19 @@ class TeleopApp:
                                  float(np.mean(vals)) if vals else math.nan)
         if self.view is not None:
             self.view.end_episode()
+        if not ep["frames"]:
+            # Nothing recorded (stopped before the first sample, a crash on the first step): no
+            # episode, and it does not count toward --episodes.
+            if self.writer is not None:
+                self.writer.discard_episode()
+            log.warning("an episode ended (%s) before its first frame: not kept", outcome)
+            self._empty_in_a_row += 1
+            if self.pilot.autonomous and self._empty_in_a_row >= MAX_FAILED_TAKEOFFS:
+                self.request_end("no_frames")         # the scripted pilot would begin them without end
+            return
+        self._empty_in_a_row = 0
         if self.writer is not None:
-            if ep["frames"]:
-                self.writer.end_episode(outcome)
-            else:
-                self.writer.discard_episode()       # nothing recorded
+            self.writer.end_episode(outcome)
         self.episodes.append(summary)
 
     def _min_clearance(self, xy: list) -> float:

@@ -30,8 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=validate.arg_int(1, 100_000), default=1, help="episodes to fly and record")
     p.add_argument("--out", required=True, help="dataset folder (new, or existing with --append)")
     p.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
-    p.add_argument("--seed", type=validate.arg_seed(), default=0,
-                   help="episode k is seeded SEED + k (its dbar draws, the scripted pilot)")
+    p.add_argument("--seed", type=validate.arg_seed(), default=None,
+                   help="episode k is seeded SEED + k (its dbar draws, the scripted pilot); default 0, with "
+                        "--append the seed after the dataset's largest (a seed the dataset holds is refused)")
     p.add_argument("--timeout", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=30.0, metavar="S",
                    help="longest episode (s)")
     p.add_argument("--max-angle", type=validate.arg_float(0.0, 25.0, lo_open=True, unit="deg"), default=25.0,
@@ -69,13 +70,15 @@ def run_fly(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     scene = _scene_for(args)
     # The settings first: FlyConfig checks every number (crazy_safegil.validate) before anything is opened.
-    cfg = FlyConfig(scene=scene, dmax=args.dmax, episodes=args.episodes, seed=args.seed,
+    seed = 0 if args.seed is None else args.seed
+    cfg = FlyConfig(scene=scene, dmax=args.dmax, episodes=args.episodes, seed=seed,
                     episode_timeout_s=args.timeout, max_angle_deg=args.max_angle,
                     filter_margin_m=args.filter_margin, filter_takeover=args.filter_takeover)
     mapping = Mapping.load(args.mapping) if args.mapping else None
-    pilot = make_pilot(args.pilot, scene, args.seed, mapping)
+    pilot = make_pilot(args.pilot, scene, seed, mapping)
     session = fly(args.uri, cfg, pilot, args.out, guidance=args.guidance,
-                  guidance_onboard=args.guidance_onboard, append=args.append, view=args.view,
+                  guidance_onboard=args.guidance_onboard, append=args.append,
+                  seed_from_dataset=args.append and args.seed is None, view=args.view,
                   hud=args.hud or args.pilot == "keyboard")
     _print_summary(args, session)
     return 0

@@ -33,8 +33,8 @@ def guidance_model(directory, scene, safe_angle_deg: float | None = None):
 
 
 def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard=None, append: bool = False,
-        view: bool = False, hud: bool = False, rrd_path=None, toc_cache=TOC_CACHE_DIR, forget_sim: bool = False
-        ) -> Session:
+        seed_from_dataset: bool = False, view: bool = False, hud: bool = False, rrd_path=None,
+        toc_cache=TOC_CACHE_DIR, forget_sim: bool = False) -> Session:
     """Fly `cfg.episodes` episodes of `pilot` over cflib at `uri` and record them in the dataset `out`.
 
     guidance: a guidance directory (`safegil guidance build`): SAFE-GIL's disturbance with dbar ~
@@ -42,6 +42,9 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
     guidance_onboard: instead, a guidance C folder (`safegil guidance export DIR --c C_DIR`): the drone
     computes d* itself (a sim:// drone gets this C as its controller stage; a real one must carry the
     same guidance, checked over its parameters) and the d, dbar and V it logs are recorded.
+    Episode k flies seed cfg.seed + k; seed_from_dataset (an appending `fly` without --seed)
+    starts instead after the largest seed the dataset holds, and a seed it already holds is refused:
+    no two episodes share a seed by accident.
     The rerun recording goes to `rrd_path` (default out/rerun/flight-TIME.rrd); `view` also streams
     it to a viewer, `hud` shows the pygame HUD. forget_sim powers off an in-process sim:// drone
     afterwards (a later session on the same URI then starts from a fresh one).
@@ -74,6 +77,11 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
         "d_scale_deg": model.runtime.d_scale_deg if model else header["d_scale_deg"] if header else None,
         "model": str(Path(source).resolve()) if source is not None else None,
         "mode": "onboard-search" if header else "gradient"}})
+    try:
+        cfg = _with_free_seeds(cfg, writer.seeds, seed_from_dataset, out)
+    except UserError:
+        writer.abandon()
+        raise
     cflib.crtp.init_drivers()
     link.register()
     if header is not None and uri.startswith("sim://"):
@@ -116,6 +124,21 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
         if forget_sim and uri.startswith("sim://"):
             link.forget(uri)
     return Session(episodes, app.stats, app.ending)
+
+
+def _with_free_seeds(cfg: FlyConfig, held: set[int], from_dataset: bool, out) -> FlyConfig:
+    """cfg with a first seed after the dataset's largest (from_dataset), refused if the session's
+    seeds meet one the dataset holds."""
+    from dataclasses import replace
+
+    after = max(held) + 1 if held else 0
+    if from_dataset and held:
+        cfg = replace(cfg, seed=after)
+    clash = sorted(held & set(range(cfg.seed, cfg.seed + cfg.episodes)))
+    if clash:
+        raise UserError(f"{out} already holds an episode of seed {clash[0]}: leave out --seed to go on from "
+                        f"seed {after}, or give --seed {after} or more")
+    return cfg
 
 
 def _asks_lockstep(uri: str) -> bool:

@@ -8,7 +8,9 @@ import sys
 import time
 from pathlib import Path
 
-from crazy_safegil.teleop import rerun_view
+from crazy_safegil.cli import main
+from crazy_safegil.dataset import store
+from crazy_safegil.teleop import app, rerun_view
 
 BIN = Path(sys.executable).parent
 
@@ -39,3 +41,35 @@ def test_viewer_listens_on_loopback_only():
         assert addresses == {"127.0.0.1"}, ss
     finally:
         rerun_view.stop_viewer(proc)
+
+
+def fly_argv(out, *more, uri="sim://w22?lockstep=1"):
+    return ["fly", "--uri", uri, "--pilot", "scripted", "--timeout", "0.5", "--out", str(out), *more]
+
+
+def test_episode_without_frames_is_not_kept_nor_counted(tmp_path, sim_link, monkeypatch, capsys):
+    class FirstEmpty(app.TeleopApp):        # the first episode ends before its first frame
+        def _open_episode(self):
+            super()._open_episode()
+            if not getattr(self, "emptied", False):
+                self.emptied = True
+                self._handle_actions({"land"})
+
+    monkeypatch.setattr(app, "TeleopApp", FirstEmpty)
+    assert main(fly_argv(tmp_path / "ds", uri="sim://w22?lockstep=1&id=empty-episode")) == 0
+    assert ", 0 steps" not in capsys.readouterr().out
+    kept = store.read_episodes(tmp_path / "ds")
+    assert [(e["seed"], e["length"] > 0) for e in kept] == [(1, True)]      # seed 0 went with the empty one
+
+
+def test_append_continues_the_seeds_and_refuses_a_held_one(tmp_path, sim_link, capsys):
+    argv = fly_argv(tmp_path / "ds", uri="sim://w22?lockstep=1&id=append-seeds")
+    assert main(argv) == 0
+    assert main([*argv, "--append"]) == 0
+    assert [e["seed"] for e in store.read_episodes(tmp_path / "ds")] == [0, 1]
+    capsys.readouterr()
+    assert main([*argv, "--append", "--seed", "1"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"safegil fly: error: {tmp_path / 'ds'} already holds an episode of seed 1: leave out --seed to go on "
+        "from seed 2, or give --seed 2 or more"]
+    assert len(store.read_episodes(tmp_path / "ds")) == 2

@@ -155,6 +155,11 @@ class DatasetWriter:
     def num_frames(self) -> int:
         return sum(e["length"] for e in self._store.episodes)
 
+    @property
+    def seeds(self) -> set[int]:
+        """The seeds of the episodes the dataset holds."""
+        return {int(e["seed"]) for e in self._store.episodes if e.get("seed") is not None}
+
     def begin_episode(self, scene: str, pilot: str, seed: int, guided: bool, dmax: float) -> int:
         if self._episode_meta is not None:
             raise RuntimeError("an episode is already being recorded")
