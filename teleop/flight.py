@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import threading
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from cflib.crazyflie import Crazyflie
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
@@ -20,6 +21,27 @@ TOC_CACHE_DIR = Path.home() / ".cache" / "crazy_safegil" / "toc"
 
 class LinkError(RuntimeError):
     """The Crazyflie could not be reached, or stopped answering."""
+
+
+# The USB ids of cflib's installation guide ("USB permissions"): Crazyradio 1915:7777, Crazyflie 0483:5740.
+UDEV = ("on Linux, if it is plugged in, your user may not open it: add Bitcraze's udev rules (cflib's install docs, "
+        "'USB permissions': 1915:7777 and 0483:5740, GROUP=\"plugdev\") and plug it in again")
+NO_CRAZYRADIO = f"no Crazyradio found: plug in a Crazyradio (PA / 2.0); {UDEV}"
+
+
+def advice(uri: str, message: str) -> str | None:
+    """What to do about a link cflib could not open, from its message (`fly` and `flash` alike);
+    None when there is nothing better to say than cflib's own words."""
+    m = message.lower()
+    denied = "access denied" in m or "insufficient permissions" in m
+    if uri.startswith("radio://") and ("cannot find a crazyradio" in m or "no backend available" in m or denied):
+        return NO_CRAZYRADIO
+    if uri.startswith("usb://") and ("could not open" in m or "cannot find a crazyflie" in m or denied):
+        return f"no Crazyflie on {uri}: connect it with a USB cable and switch it on; {UDEV}"
+    if uri.startswith("udp://") and ("refused" in m or "no answer" in m):
+        port = urlsplit(uri).port
+        return f"no simulator on port {port}: start one with `safegil sim --udp {port}`"
+    return None
 
 
 def connect(uri: str, timeout_s: float = CONNECT_TIMEOUT_S,
@@ -36,11 +58,11 @@ def connect(uri: str, timeout_s: float = CONNECT_TIMEOUT_S,
         except BaseException as exc:  # noqa: BLE001 - reported below
             failure.append(exc)
 
-    # cflib logs a refused link as a warning carrying the driver's traceback text; the LinkError
-    # below says it in one line.
+    # cflib logs a refused link as a warning or an error carrying the driver's traceback text; the
+    # LinkError below says it in one line, with what to do.
     cflib_log = logging.getLogger("cflib.crazyflie")
     level = cflib_log.level
-    cflib_log.setLevel(logging.ERROR)
+    cflib_log.setLevel(logging.CRITICAL)
     t = threading.Thread(target=target, name="cf-connect", daemon=True)
     try:
         t.start()
@@ -49,8 +71,11 @@ def connect(uri: str, timeout_s: float = CONNECT_TIMEOUT_S,
         cflib_log.setLevel(level)
     if t.is_alive():
         scf.cf.close_link()
-        raise LinkError(f"no answer from {uri} within {timeout_s:.0f} s: is the Crazyflie on and in range?")
+        raise LinkError(f"no answer from {uri} within {timeout_s:.0f} s: "
+                        f"{advice(uri, 'no answer') or 'is the Crazyflie on and in range?'}")
     if failure:
         first_line = str(failure[0]).strip().splitlines()
-        raise LinkError(f"could not connect to {uri}: {first_line[-1] if first_line else failure[0]!r}")
+        said = first_line[-1] if first_line else repr(failure[0])
+        hint = advice(uri, said)
+        raise LinkError(f"could not connect to {uri}: {hint}" if hint else f"could not connect to {uri}: {said}")
     return scf

@@ -27,6 +27,17 @@ class PilotFrame:
     label_deg: tuple[float, float] | None = None
 
 
+def display_available() -> bool:
+    """Whether a window can open (the HUD's, which the keyboard pilot reads its keys from; the rerun
+    viewer's): on Linux and the BSDs only with an X11 or Wayland display; macOS and Windows have one."""
+    import os
+    import sys
+
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def init_pygame() -> None:
     """pygame's event system needs the display initialised (the dummy driver in tests).
 
@@ -37,7 +48,7 @@ def init_pygame() -> None:
     background joystick events are allowed (read by SDL when the joystick layer starts)."""
     import os
 
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if not display_available():
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     os.environ.setdefault("SDL_JOYSTICK_ALLOW_BACKGROUND_EVENTS", "1")
     import pygame
@@ -198,6 +209,9 @@ def make_pilot(kind: str, scene: Scene, seed: int, mapping: Mapping | None, wait
     if kind == "scripted":
         return ScriptedPilotDevice(scene, seed, style)
     if kind == "keyboard":
+        if not display_available():      # SDL's dummy driver then: a window no key ever reaches
+            raise UserError("--pilot keyboard reads its keys from a window, and there is no display (DISPLAY and "
+                            "WAYLAND_DISPLAY unset): fly from a desktop session, or use --pilot gamepad or scripted")
         return KeyboardPilot(mapping or Mapping())
     if kind == "gamepad":
         import pygame

@@ -46,6 +46,7 @@ import rerun.blueprint as rrb
 
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.teleop.offthread import CallQueue, no_pause
+from crazy_safegil.teleop.pilots import display_available
 
 log = logging.getLogger(__name__)
 
@@ -75,14 +76,6 @@ class ViewerUnavailable(RuntimeError):
     """No live viewer: the message says why, in a few words."""
 
 
-def display_available() -> bool:
-    """Whether a viewer window can open: on Linux and the BSDs only with an X11 or Wayland display
-    (without one the viewer fails in winit and its SDK waits for it without end)."""
-    if sys.platform in ("darwin", "win32"):
-        return True
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
 def _listening(port: int) -> bool:
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=0.2):
@@ -99,7 +92,7 @@ def spawn_viewer(port: int = VIEWER_PORT, timeout_s: float = VIEWER_START_S, win
     window=False starts the server only (`rerun --serve-grpc`: a viewer connects later), which needs
     no display."""
     url = f"rerun+http://127.0.0.1:{port}/proxy"
-    if window and not display_available():
+    if window and not display_available():     # the viewer would fail in winit, its SDK waiting on it
         raise ViewerUnavailable("no display")
     if _listening(port):
         return url, None

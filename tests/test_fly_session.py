@@ -8,9 +8,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from crazy_safegil.cli import main
+from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset import store
-from crazy_safegil.teleop import app, rerun_view
+from crazy_safegil.errors import UserError
+from crazy_safegil.teleop import app, flight, pilots, rerun_view
 
 BIN = Path(sys.executable).parent
 
@@ -73,3 +77,38 @@ def test_append_continues_the_seeds_and_refuses_a_held_one(tmp_path, sim_link, c
         f"safegil fly: error: {tmp_path / 'ds'} already holds an episode of seed 1: leave out --seed to go on "
         "from seed 2, or give --seed 2 or more"]
     assert len(store.read_episodes(tmp_path / "ds")) == 2
+
+
+def one_line(argv) -> str:
+    """Run `safegil ARGV` (a subprocess: cflib's logging too) and return its one line of error."""
+    proc = subprocess.run([str(BIN / "safegil"), *argv], capture_output=True, text=True, timeout=60)
+    err = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(err) == 1, proc.stderr
+    return err[0]
+
+
+def test_connection_errors_say_what_to_do(tmp_path):
+    from conftest import free_udp_port
+    from test_export_flash import crazyradio_present, stm32_image
+
+    port = free_udp_port()
+    fly = ["fly", "--scene", "w22", "--pilot", "scripted", "--out", str(tmp_path / "ds"), "--uri"]
+    assert one_line([*fly, f"udp://127.0.0.1:{port}"]).endswith(f"start one with `safegil sim --udp {port}`")
+    (tmp_path / "cf2.bin").write_bytes(stm32_image())
+    assert "cflib reaches the bootloader over a Crazyradio only" in one_line(
+        ["flash", str(tmp_path / "cf2.bin"), "--uri", "usb://0"])
+    if crazyradio_present():
+        pytest.skip("a Crazyradio is plugged in")
+    no_radio = one_line([*fly, "radio://0/80/2M/E7E7E7E7E7"])        # what cflib says when none is present
+    assert no_radio.endswith(flight.NO_CRAZYRADIO) and "udev" in no_radio
+    assert one_line(["flash", str(tmp_path / "cf2.bin"), "--uri", "radio://0/80/2M/E7E7E7E7E7"]).endswith(
+        flight.NO_CRAZYRADIO)
+    assert "no Crazyflie on usb://0: connect it with a USB cable" in one_line([*fly, "usb://0"])
+    assert not (tmp_path / "ds").exists()
+
+
+def test_keyboard_pilot_without_a_display_is_refused(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(UserError, match="--pilot keyboard reads its keys from a window, and there is no display"):
+        pilots.make_pilot("keyboard", load_scene("w22"), 0, None)

@@ -61,17 +61,23 @@ def check_image(path) -> bytes:
 
 
 def check_uri(uri: str) -> None:
-    if not uri.startswith(("radio://", "usb://")):
-        raise FlashError(f"cannot flash over {uri!r}: the bootloader needs radio://0/80/2M/E7E7E7E7E7 or usb://0")
+    if uri.startswith("usb://"):
+        # cflib's warm boot reopens the link as usb://N?safelink=0, which its USB driver refuses (a
+        # None link: "'NoneType' object has no attribute 'send_packet'"), and its bootloader is
+        # reached over radio://0/0/2M/B1... whatever the URI: a Crazyradio is needed either way.
+        raise FlashError(f"cannot flash over {uri}: cflib reaches the bootloader over a Crazyradio only; plug one "
+                         f"in and use --uri radio://0/80/2M/E7E7E7E7E7 (the Crazyflie may stay on USB for power)")
+    if not uri.startswith("radio://"):
+        raise FlashError(f"cannot flash over {uri!r}: the bootloader needs radio://0/80/2M/E7E7E7E7E7 (a Crazyradio)")
 
 
 def _link_error(exc: Exception, uri: str) -> FlashError:
+    from crazy_safegil.teleop.flight import advice
+
     msg = str(exc)
-    if "Cannot find a Crazyradio" in msg or "No backend available" in msg:
-        return FlashError("no Crazyradio found: plug in a Crazyradio (PA / 2.0) and check its USB permissions "
-                          "(udev rules, see the Bitcraze docs)")
-    if "Cannot find a Crazyflie" in msg or "usb" in uri and "find" in msg.lower():
-        return FlashError(f"no Crazyflie on {uri}: connect it over USB and switch it on")
+    hint = advice(uri, msg)              # the words `fly` uses (no Crazyradio: the udev rules)
+    if hint:
+        return FlashError(hint)
     return FlashError(f"the bootloader link on {uri} failed: {msg.splitlines()[0] if msg else type(exc).__name__}")
 
 
