@@ -52,7 +52,8 @@ def register(subparsers) -> None:
         description="Flash FIRMWARE.bin (e.g. crazyflie-firmware/build/cf2.bin built with firmware_policy/) to the "
                     "STM32 with cflib's bootloader, then read it back to verify.")
     f.add_argument("image", metavar="FIRMWARE.bin", help="the firmware image to flash")
-    f.add_argument("--uri", required=True, help="radio://0/80/2M/E7E7E7E7E7 or usb://0")
+    f.add_argument("--uri", required=True, help="the Crazyflie over a Crazyradio, e.g. radio://0/80/2M/E7E7E7E7E7 "
+                                                "(cflib reaches the bootloader over a radio only)")
     f.add_argument("--no-verify", action="store_true", help="skip reading the image back")
     f.set_defaults(func=run_flash)
 
