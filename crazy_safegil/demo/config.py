@@ -85,7 +85,7 @@ class DemoResult:
     pooled: dict = field(default_factory=dict)         # pooled.summary of the runs: cells, reading, curve
     pilots: list = field(default_factory=list)         # per pilot: its seed and PilotStyle
     data_values: dict = field(default_factory=dict)    # "bc"/"safegil" -> V samples of the collected data
-    trajectories: dict = field(default_factory=dict)   # scene -> method -> xy
+    trajectories: dict = field(default_factory=dict)   # scene -> method -> {"xy", "outcome"} (first pilot, seed 0)
     stage_times_s: dict = field(default_factory=dict)
     collected: dict = field(default_factory=dict)
     diagnostics: dict = field(default_factory=dict)    # collected data: aim of d*, labels vs sticks, V
