@@ -39,7 +39,7 @@ from crazy_safegil.collect.noise import ZeroSource
 from crazy_safegil.collect.safegil import SafeGILSource, check_dmax, guided_action_one
 from crazy_safegil.course import frames, geometry
 from crazy_safegil.course.scene import Scene
-from crazy_safegil.dataset import observation
+from crazy_safegil.dataset import gaps, observation
 from crazy_safegil.dataset.store import DatasetWriter
 from crazy_safegil.errors import Terminated, UserError
 from crazy_safegil.teleop import landing
@@ -482,9 +482,15 @@ class TeleopApp:
         else:
             self._send(a_roll, a_pitch, yaw_cmd, self.z_target)
         if self._ep is not None and new_sample:
+            self._ep["gap_steps"] = 0
             self._record(obs, label, rec, value, applied, filtered, crashed)
             if self.view is not None:
                 self._log_view(obs, pilot, rec, value)
+        elif self._ep is not None:          # a command flown on a stale state: no frame (dataset/gaps.py)
+            ep = self._ep
+            ep["telemetry_missed"] += 1
+            ep["gap_steps"] += 1
+            ep["longest_gap_steps"] = max(ep["longest_gap_steps"], ep["gap_steps"])
         if self.hud is not None:
             self.hud.draw(self, obs, pilot, rec, value)
 
@@ -642,7 +648,8 @@ class TeleopApp:
             index = self.writer.begin_episode(self.cfg.scene.name, self.pilot.name, seed,
                                               guided, self.cfg.dmax if guided else 0.0)
         self._ep = {"index": index, "frames": 0, "t0_ms": None, "xy": [], "values": [],
-                    "link_lost_frames": 0, "last_wall": time.perf_counter()}
+                    "link_lost_frames": 0, "last_wall": time.perf_counter(),
+                    "telemetry_missed": 0, "gap_steps": 0, "longest_gap_steps": 0}
 
     def _close_episode(self, outcome: str) -> None:
         ep = self._ep
@@ -667,8 +674,14 @@ class TeleopApp:
                 self.request_end("no_frames")         # the scripted pilot would begin them without end
             return
         self._empty_in_a_row = 0
+        # Counted in loop periods, as the battery's: the steps are what went unrecorded.
+        longest_gap_s = ep["longest_gap_steps"] * PERIOD_S
+        problem = gaps.gap_problem(ep["telemetry_missed"], ep["frames"], longest_gap_s)
+        if problem is not None:
+            log.warning("episode %d: %s (`safegil train --skip-gappy` leaves it out)", ep["index"], problem)
         if self.writer is not None:
-            self.writer.end_episode(outcome)
+            self.writer.end_episode(outcome, telemetry_missed=ep["telemetry_missed"],
+                                    telemetry_longest_gap_s=longest_gap_s)
         self.episodes.append(summary)
 
     def _min_clearance(self, xy: list) -> float:

@@ -31,8 +31,9 @@ class Recorder:
     def add_frame(self, **values) -> None:
         self._calls.put(self.writer.add_frame, **values)
 
-    def end_episode(self, outcome: str, status: str = "complete") -> int:
-        self._calls.put(self.writer.end_episode, outcome, status, pause=self._pause)
+    def end_episode(self, outcome: str, status: str = "complete", **gaps) -> int:
+        """gaps: DatasetWriter.end_episode's telemetry_missed and telemetry_longest_gap_s."""
+        self._calls.put(self.writer.end_episode, outcome, status, pause=self._pause, **gaps)
         index, self._next_index = self._next_index, self._next_index + 1
         return index
 

@@ -15,7 +15,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from crazy_safegil.course.body import MAX_TILT_DEG
-from crazy_safegil.dataset import schema, store
+from crazy_safegil.dataset import gaps, schema, store
 from crazy_safegil.errors import UserError
 from crazy_safegil.validate import load_json
 
@@ -104,6 +104,16 @@ def validate(root: str | Path) -> list[str]:
         problems.append("an interrupted episode awaits recovery in journal/ (the next writer, or "
                         "`safegil data check --recover`, turns it into an episode marked interrupted)")
     return problems
+
+
+def gap_report(root: str | Path) -> list[str]:
+    """One line per episode whose telemetry gaps exceed dataset/gaps.py's thresholds: a note, not a
+    problem (the dataset is sound; `safegil train --skip-gappy` leaves such episodes out)."""
+    try:
+        eps = store.read_episodes(root)
+    except store.DatasetError:
+        return []                       # validate reports it
+    return [f"episode {e['episode_index']}: {why}" for e in eps if (why := gaps.episode_gap_problem(e))]
 
 
 def _check_info(info: dict, eps: list[dict]) -> list[str]:

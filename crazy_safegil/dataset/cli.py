@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c = dsub.add_parser("check", help="validate the LeRobot v3.0 layout, indices, statistics, finiteness "
                                       "and disturbance bounds",
                         description="Validate DIR: the LeRobot v3.0 layout, indices, statistics, finite values "
-                                    "and disturbance bounds; prints each problem, exit 1 if any.")
+                                    "and disturbance bounds; prints each problem, exit 1 if any. Episodes whose "
+                                    "telemetry gaps exceed the thresholds are listed too, not as problems.")
     c.add_argument("dir", metavar="DIR", help="a dataset folder")
     c.add_argument("--recover", action="store_true", help="first turn an interrupted episode's journal into an episode")
     c.set_defaults(func=run_check)
@@ -51,7 +52,7 @@ def run_info(args) -> int:
 
 def run_check(args) -> int:
     from crazy_safegil.dataset import store
-    from crazy_safegil.dataset.check import validate
+    from crazy_safegil.dataset.check import gap_report, validate
 
     if args.recover:
         migrated = store.is_dataset(args.dir) and store.migrate(args.dir)
@@ -62,6 +63,9 @@ def run_check(args) -> int:
     problems = validate(args.dir)
     for p in problems:
         print(f"problem: {p}")
+    if store.is_dataset(args.dir):
+        for g in gap_report(args.dir):
+            print(f"telemetry gaps: {g}")
     print(f"{args.dir}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
     return 0 if not problems else 1
 

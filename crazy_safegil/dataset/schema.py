@@ -105,6 +105,10 @@ OUR_EPISODE_FIELDS = [
     pa.field("seed", pa.int64()),
     pa.field("guided", pa.bool_()),
     pa.field("dmax", pa.float32()),
+    # Telemetry gaps (dataset/gaps.py): 100 Hz steps without a fresh state sample, and the longest
+    # run of them (s). Null in episodes recorded before they were counted: unknown.
+    pa.field("telemetry_missed", pa.int64()),
+    pa.field("telemetry_longest_gap_s", pa.float64()),
 ]
 EPISODE_SCHEMA = pa.schema(EPISODE_FIELDS + STATS_FIELDS + OUR_EPISODE_FIELDS)
 

@@ -191,9 +191,13 @@ class DatasetWriter:
             os.fsync(self._journal.fileno())
 
     def end_episode(self, outcome: str, status: str = "complete",
-                    pause: Callable[[], None] | None = None) -> int | None:
+                    pause: Callable[[], None] | None = None, telemetry_missed: int | None = None,
+                    telemetry_longest_gap_s: float | None = None) -> int | None:
         """Write the episode (atomically) and drop its journal; returns its index. An episode
         without a frame is discarded instead (LeRobot cannot load an empty episode): None.
+
+        telemetry_missed / telemetry_longest_gap_s: steps without a fresh state sample and their
+        longest run in s (dataset/gaps.py); None when the recorder did not count them.
 
         pause: called between the commit's pieces (a column, a statistic, a file; each at most
         about a millisecond holding the GIL), so a real-time thread in the same interpreter can
@@ -204,7 +208,9 @@ class DatasetWriter:
         if not frames:
             self.discard_episode()
             return None
-        self._store.commit(meta, frames, outcome, status, pause or _no_pause)
+        gaps = {"telemetry_missed": None if telemetry_missed is None else int(telemetry_missed),
+                "telemetry_longest_gap_s": None if telemetry_longest_gap_s is None else float(telemetry_longest_gap_s)}
+        self._store.commit({**meta, **gaps}, frames, outcome, status, pause or _no_pause)
         self._close_journal(unlink=True)
         return meta["episode_index"]
 
@@ -404,7 +410,9 @@ class _Store:
                "data/file_index": file, "dataset_from_index": start, "dataset_to_index": start + len(table),
                "meta/episodes/chunk_index": mchunk, "meta/episodes/file_index": mfile, **_stats_columns(ep_stats),
                "status": status, "outcome": outcome, "scene": meta["scene"], "pilot": meta["pilot"],
-               "seed": meta["seed"], "guided": meta["guided"], "dmax": meta["dmax"]}
+               "seed": meta["seed"], "guided": meta["guided"], "dmax": meta["dmax"],
+               "telemetry_missed": meta.get("telemetry_missed"),
+               "telemetry_longest_gap_s": meta.get("telemetry_longest_gap_s")}
         self.episodes.append(row)
         for name, d in ep_stats.items():
             pause()

@@ -38,6 +38,9 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=validate.arg_seed(), default=d.seed,
                    help="seeds the validation split, the initial weights and the batches")
     p.add_argument("--include-crashed", action="store_true", help="also learn from episodes that crashed")
+    p.add_argument("--skip-gappy", action="store_true",
+                   help="leave out episodes whose telemetry gaps exceed the thresholds (`safegil data check` "
+                        "lists them; episodes recorded before gaps were counted are kept)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing RUN_DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -54,13 +57,15 @@ def run(args) -> int:
     cfg = TrainConfig(features=parse_features(args.features), hidden=hidden, activation=args.activation,
                       epochs=args.epochs, steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                       weight_decay=args.weight_decay,
-                      val_frac=args.val_frac, seed=args.seed, include_crashed=args.include_crashed)
+                      val_frac=args.val_frac, seed=args.seed, include_crashed=args.include_crashed,
+                      skip_gappy=args.skip_gappy)
     config = train_run(args.data, args.out, cfg, overwrite=args.overwrite, progress=None if args.quiet else sys.stderr)
     h = config["history"]
     d = config["data"]
     val = h["val_rmse_deg"]
+    gappy = f", {d['dropped']['gappy_episodes']} with telemetry gaps" if args.skip_gappy else ""
     print(f"trained on {h['train_frames']} frames of {len(h['train_episodes'])} episodes "
-          f"({len(h['val_episodes'])} held out; {d['dropped']['crashed_episodes']} crashed episodes left out) "
+          f"({len(h['val_episodes'])} held out; {d['dropped']['crashed_episodes']} crashed{gappy} episodes left out) "
           f"in {h['seconds']:.1f} s")
     print(f"roll/pitch RMSE train {h['train_rmse_deg'][0]:.2f}/{h['train_rmse_deg'][1]:.2f} deg"
           + (f", validation {val[0]:.2f}/{val[1]:.2f} deg" if val else ", no validation episodes"))

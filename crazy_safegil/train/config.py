@@ -34,6 +34,7 @@ class TrainConfig:
     val_frac: float = 0.2
     seed: int = 0
     include_crashed: bool = False
+    skip_gappy: bool = False         # leave out episodes whose telemetry gaps exceed dataset/gaps.py's thresholds
     input_margin: float = 0.25       # clamp range = training range widened by this fraction each side
     threads: int = 1                 # torch threads: small MLPs train fastest on one (and share the machine)
 

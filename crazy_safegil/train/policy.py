@@ -103,18 +103,21 @@ class Demonstrations:
     dropped: dict = field(default_factory=dict)
 
 
-def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int | None = None) -> Demonstrations:
+def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int | None = None,
+                        skip_gappy: bool = False) -> Demonstrations:
     """Frames of every usable episode of the datasets. Crashed episodes are left out unless
-    include_crashed (a crash ends a bad demonstration); frames with non-finite inputs or labels, or
-    flagged crashed / link lost, are dropped. With max_episodes, only the first that many recorded
-    episodes of each dataset are considered (studies of the number of demonstrations).
+    include_crashed (a crash ends a bad demonstration); with skip_gappy, so are episodes whose
+    telemetry gaps exceed dataset/gaps.py's thresholds (unknown gaps, older recordings, are kept);
+    frames with non-finite inputs or labels, or flagged crashed / link lost, are dropped. With
+    max_episodes, only the first that many recorded episodes of each dataset are considered
+    (studies of the number of demonstrations).
     TrainError when nothing usable remains."""
-    from crazy_safegil.dataset import store
+    from crazy_safegil.dataset import gaps, store
 
     if not dirs:
         raise TrainError("no dataset given; pass one or more DATA_DIR recorded with `safegil fly --out`")
     raws, acts, eps, info = [], [], [], []
-    dropped = {"crashed_episodes": 0, "empty_episodes": 0, "bad_frames": 0}
+    dropped = {"crashed_episodes": 0, "empty_episodes": 0, "gappy_episodes": 0, "bad_frames": 0}
     for d in dirs:
         d = Path(d)
         store.read_info(d)
@@ -127,6 +130,8 @@ def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int |
                 dropped["empty_episodes"] += 1
             elif e.get("outcome") == "crashed" and not include_crashed:
                 dropped["crashed_episodes"] += 1
+            elif skip_gappy and gaps.episode_gap_problem(e) is not None:
+                dropped["gappy_episodes"] += 1
             else:
                 keep.append(e)
         if not keep:
@@ -355,9 +360,10 @@ def train_runs(jobs, overwrite: bool = False, progress=sys.stderr, plot: bool = 
     loaded: dict = {}
     demos = []
     for j in jobs:
-        key = (tuple(str(Path(d).resolve()) for d in j.dirs), j.cfg.include_crashed, j.max_episodes)
+        key = (tuple(str(Path(d).resolve()) for d in j.dirs), j.cfg.include_crashed, j.max_episodes,
+               j.cfg.skip_gappy)
         if key not in loaded:
-            loaded[key] = load_demonstrations(j.dirs, j.cfg.include_crashed, j.max_episodes)
+            loaded[key] = load_demonstrations(j.dirs, j.cfg.include_crashed, j.max_episodes, j.cfg.skip_gappy)
         demos.append(loaded[key])
     fitted = fit_many(demos, [j.cfg for j in jobs], progress)
     return [_write_run(j.dirs, out, j.cfg, d, model, hist, plot)
