@@ -18,6 +18,8 @@ ratio, below 1, above 1, or containing 1.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 LEVEL = 0.95
@@ -92,19 +94,18 @@ def ratio_of_means(num: list[np.ndarray], den: list[np.ndarray], idx=None) -> di
     idx = idx if idx is not None else resample_indices(*num[0].shape)
     n = np.mean([resampled_means(a, idx) for a in num], axis=0)
     d = np.mean([resampled_means(a, idx) for a in den], axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = n / d
-    lo, hi = interval(r)
     nm, dm = np.mean([pooled_mean(a) for a in num]), np.mean([pooled_mean(a) for a in den])
     with np.errstate(divide="ignore", invalid="ignore"):
-        point = float(np.float64(nm) / np.float64(dm))
+        lo, hi = interval(n / d)
+        point = float(nm / dm)
     return {"mean": point, "lo": lo, "hi": hi, "numerator": float(nm), "denominator": float(dm)}
 
 
 def verdict(lo: float, hi: float, null: float = 0.0) -> str:
     """'ahead' (SAFE-GIL fewer collisions: the interval is below `null`), 'behind' (above it), or
-    'cannot tell' (it contains `null`, or there is no interval)."""
-    if not (np.isfinite(lo) or np.isfinite(hi)) or np.isnan(lo) or np.isnan(hi):
+    'cannot tell' (it contains `null`, or there is no interval: NaN, or infinite at both ends, as a
+    ratio whose denominator was 0 in every replicate)."""
+    if math.isnan(lo) or math.isnan(hi) or (math.isinf(lo) and math.isinf(hi)):
         return "cannot tell"
     if hi < null:
         return "ahead"
@@ -138,17 +139,16 @@ def sentence(read: dict, a_label: str = "SAFE-GIL", b_label: str = "BC") -> str:
         parts.append(f"on {c}, {words[d['verdict']]} ({100 * d['mean']:+.1f} points, "
                      f"[{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}])")
     r = read["unseen_ratio"]
-    rtxt = "undefined (no collisions)" if not np.isfinite(r["mean"]) and np.isnan(r["mean"]) else \
-        f"{r['mean']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}]"
+    rtxt = "undefined (no collisions)" if math.isnan(r["mean"]) else f"{r['mean']:.2f} [{r['lo']:.2f}, {r['hi']:.2f}]"
     parts.append(f"on the unseen courses together, {words[r['verdict']]} (collision-rate ratio {rtxt})")
     return (f"At {read['demos']} demonstrations per training scene, pooled over pilots and seeds "
             f"(95 % nested bootstrap): " + "; ".join(parts) + ".")
 
 
-def _time_to_goal(runs: list[dict], method: str, course: str, demos: int, dmax: float | None = None):
+def _time_to_goal(runs: list[dict], method: str, course: str, demos: int):
     """The median over the cell's runs of each run's median time to the goal (s); None if none got there."""
     t = [r["time_to_goal_s"] for r in runs if r["method"] == method and r["course"] == course
-         and r["demos"] == demos and (dmax is None or r.get("dmax") == dmax) and r["time_to_goal_s"] is not None]
+         and r["demos"] == demos and r["time_to_goal_s"] is not None]
     return float(np.median(t)) if t else None
 
 
@@ -161,14 +161,14 @@ def summary(runs: list[dict], cfg) -> dict:
     k = cfg.table_demos
     methods = [m for m in METHOD_IDS.values() if any(r["method"] == m for r in runs)]
     main = {"bc": 0.0, "safegil": cfg.dmax, "bc+filter": 0.0}
-    first = rate_array(runs, methods[0], EVAL_SCENES[0], k, dmax=main[methods[0]])
-    idx = resample_indices(*first.shape)
-    out: dict = {"demos": k, "pilots": sorted({r["pilot"] for r in runs}), "table": {}, "time_to_goal_s": {}}
-    for metric in ("collision_rate", "goal_rate"):
-        out["table"][metric] = {m: {c: cell(rate_array(runs, m, c, k, metric, dmax=main[m]), idx) for c in EVAL_SCENES}
-                                for m in methods}
-    out["time_to_goal_s"] = {m: {c: _time_to_goal(runs, m, c, k, main[m]) for c in EVAL_SCENES} for m in methods}
+    # Each method at its own dmax (SAFE-GIL at the demo's); the other dmax are the sweep's.
     main_runs = [r for r in runs if r.get("dmax") == main[r["method"]]]
+    idx = resample_indices(*rate_array(main_runs, methods[0], EVAL_SCENES[0], k).shape)
+    out: dict = {"demos": k, "pilots": sorted({r["pilot"] for r in runs}), "table": {}}
+    for metric in ("collision_rate", "goal_rate"):
+        out["table"][metric] = {m: {c: cell(rate_array(main_runs, m, c, k, metric), idx) for c in EVAL_SCENES}
+                                for m in methods}
+    out["time_to_goal_s"] = {m: {c: _time_to_goal(main_runs, m, c, k) for c in EVAL_SCENES} for m in methods}
     out["reading"] = reading(main_runs, EVAL_SCENES, UNSEEN, k)
     out["reading"]["sentence"] = sentence(out["reading"])
     out["goal_difference"] = {c: paired_difference(rate_array(main_runs, "safegil", c, k, "goal_rate"),
@@ -181,7 +181,7 @@ def summary(runs: list[dict], cfg) -> dict:
             unseen = np.mean([rate_array(main_runs, m, c, kk) for c in UNSEEN], axis=0)
             out["curve"][m][kk] = cell(unseen, idx)
     out["sweep"] = {}
-    for d in sorted({*cfg.dmax_sweep}):
+    for d in sorted(set(cfg.dmax_sweep)):
         out["sweep"][d] = {c: cell(rate_array(runs, "safegil", c, k, dmax=d), idx) for c in EVAL_SCENES}
         out["sweep"][d]["goal"] = {c: cell(rate_array(runs, "safegil", c, k, "goal_rate", dmax=d), idx)
                                    for c in EVAL_SCENES}
