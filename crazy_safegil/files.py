@@ -31,10 +31,11 @@ import zipfile
 from pathlib import Path
 
 from crazy_safegil.errors import UserError
+from crazy_safegil.validate import parse_json
 
 MARKER_FILE = ".safegil-output.json"
 MADE_BY = "crazy_safegil"
-# What makes a folder a dataset (crazy_safegil/dataset/store.py is_dataset): files.py sits upstream
+# What makes a folder a dataset (is_dataset, which dataset/store.py uses too): files.py sits upstream
 # of the dataset layer, so the mark is named here.
 DATASET_MARK = ("meta", "info.json")
 # The headers of the generated C (export/cgen.py, cmlp.py, guidance_c.py) name their command.
@@ -114,13 +115,15 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
 
 # ---------------------------------------------------------------------- where an output may go
+def is_dataset(path: str | Path) -> bool:
+    """Whether the folder `path` is a dataset (it holds meta/info.json)."""
+    return Path(path).joinpath(*DATASET_MARK).is_file()
+
+
 def dataset_at_or_above(path: str | Path) -> Path | None:
     """The dataset folder that is `path` or holds it, if any."""
     p = Path(os.path.abspath(path))
-    for d in (p, *p.parents):
-        if d.joinpath(*DATASET_MARK).is_file():
-            return d
-    return None
+    return next((d for d in (p, *p.parents) if is_dataset(d)), None)
 
 
 def check_output_place(path: str | Path, flag: str = "--out") -> Path:
@@ -171,10 +174,10 @@ def read_marker(folder: str | Path) -> dict | None:
     if path.is_symlink() or not path.is_file() or path.stat().st_size > MAX_MARKER_BYTES:
         return None
     try:
-        m = json.loads(path.read_bytes())
-    except (OSError, ValueError):
+        m = parse_json(path.read_bytes(), str(path))
+    except (OSError, UserError):
         return None
-    if not (isinstance(m, dict) and m.get("made_by") == MADE_BY and isinstance(m.get("kind"), str)
+    if not (m.get("made_by") == MADE_BY and isinstance(m.get("kind"), str)
             and isinstance(m.get("files"), dict) and all(isinstance(v, str) for v in m["files"].values())):
         return None
     return m
@@ -200,7 +203,7 @@ def check_output_dir(out: str | Path, kind: str, overwrite: bool = True, flag: s
     entries = _entries(p)
     if not entries:
         return p
-    if p.joinpath(*DATASET_MARK).is_file():
+    if is_dataset(p):
         raise UserError(f"{flag} {given} holds a dataset; it is never replaced: choose another {flag}")
     if not overwrite:
         raise UserError(f"{flag} {given} exists and is not empty; choose another {flag} or pass --overwrite")
@@ -254,7 +257,7 @@ def record_output(path: str | Path) -> None:
                 files[key] = _sha256(f)
             _write_marker(d, marker["kind"], files)
             return
-        if (d / MARKER_FILE).exists() or d.joinpath(*DATASET_MARK).is_file():
+        if (d / MARKER_FILE).exists() or is_dataset(d):
             return
 
 

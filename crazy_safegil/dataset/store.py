@@ -42,7 +42,7 @@ from crazy_safegil import __version__, validate
 from crazy_safegil.dataset import schema, stats
 from crazy_safegil.dataset.lock import LOCK_FILE, FolderLock
 from crazy_safegil.errors import UserError
-from crazy_safegil.files import atomic_write_bytes, check_output_place, open_nofollow, refuse_link
+from crazy_safegil.files import atomic_write_bytes, check_output_place, is_dataset, open_nofollow, refuse_link
 
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -91,10 +91,6 @@ def _write_if_changed(path: Path, data: bytes) -> None:
     """Files that rarely change (tasks, sidecar): no rewrite, and no fsync, for the same bytes."""
     if not (path.is_file() and path.read_bytes() == data):
         atomic_write_bytes(path, data)
-
-
-def is_dataset(root: Path) -> bool:
-    return (Path(root) / "meta" / "info.json").is_file()
 
 
 class DatasetWriter:
