@@ -8,6 +8,7 @@ import json
 import shutil
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -337,37 +338,34 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
     data = {src: dirs[i * len(TRAIN_SCENES):(i + 1) * len(TRAIN_SCENES)] for i, src in enumerate(sources)}
     for (p, d), ds in data.items():
         m = "safegil" if d > 0 else "bc"
-        for sc, dd in zip(TRAIN_SCENES, ds):
-            outcomes = [e["outcome"] for e in store.read_episodes(dd)]
-            res.collected.setdefault(m if d in (0.0, cfg.dmax) else f"safegil dmax {d:g}", {})[dd.name] = outcomes
-        if d in (0.0, cfg.dmax):
+        main = d in (0.0, cfg.dmax)         # a method's own data, not the dmax sweep's
+        res.collected.setdefault(m if main else f"safegil dmax {d:g}", {}).update(
+            {dd.name: [e["outcome"] for e in store.read_episodes(dd)] for dd in ds})
+        if main:
             v = np.concatenate([store.known_value(store.read_frames(dd)) for dd in ds])
             res.data_values.setdefault(m, []).extend(v[np.isfinite(v)].tolist())
             if p == pilots[0]:
                 res.diagnostics[m] = {sc: diagnose(dd) for sc, dd in zip(TRAIN_SCENES, ds)}
-    summary = {}
-    for by in res.collected.values():
-        for o in (o for outs in by.values() for o in outs):
-            summary[o] = summary.get(o, 0) + 1
+    endings = Counter(o for by in res.collected.values() for outs in by.values() for o in outs)
     progress.note(f"{len(jobs_c)} datasets of {max(cfg.demos)} demonstrations ({len(pilots)} pilots): "
-                  + ", ".join(f"{o} {n}" for o, n in sorted(summary.items())))
+                  + ", ".join(f"{o} {n}" for o, n in sorted(endings.items())))
     for sc, g in guidance.items():
         meta = json.loads((g / "guidance.json").read_text())
         res.guidance[sc] = {"grid": meta["grid"], "metrics": meta["metrics"]}
     flights = cells(cfg)
     progress.stage("train")
-    policies = sorted({(p, 0.0 if label == "BC + filter" else d, k, s) for p, label, _, k, s, d in flights})
+    policies = sorted({(p, d, k, s) for p, _, _, k, s, d in flights})    # BC + filter flies BC's (dmax 0)
     runs = dict(zip(policies, train_many([(data[(p, d)], k, s) for p, d, k, s in policies], cfg, cache, jobs, ray)))
     progress.stage("export")
     cdirs = {key: export(r, cache) for key, r in runs.items()}
     progress.stage("evaluate")
-    first = (pilots[0], cfg.table_demos, 0)
+    kept = (pilots[0], cfg.table_demos, 0)     # whose trajectories the report draws (each method at its own dmax)
     # One batch per course and at most BATCH_POLICIES policies: the batches are the pool's tasks.
     groups = [[c for c in flights if c[2] == sc] for sc in EVAL_SCENES]
     groups = [g[i:i + BATCH_POLICIES] for g in groups for i in range(0, len(g), BATCH_POLICIES)]
-    calls = [(g[0][2], [(cdirs[(p, 0.0 if label == "BC + filter" else d, k, s)],
+    calls = [(g[0][2], [(cdirs[(p, d, k, s)],
                          guidance[sc] if label == "BC + filter" else None,
-                         (p, k, s) == first and d in (0.0, cfg.dmax)) for p, label, sc, k, s, d in g], cfg, cache)
+                         (p, k, s) == kept and d in (0.0, cfg.dmax)) for p, label, sc, k, s, d in g], cfg, cache)
              for g in groups]
     progress.note(f"{len(flights)} policies x courses of {cfg.trials} flights, in {len(groups)} batches on "
                   f"{jobs} worker(s)")
