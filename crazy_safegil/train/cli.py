@@ -8,7 +8,7 @@ from crazy_safegil import validate
 
 def register(subparsers) -> None:
     from crazy_safegil.dataset.observation import DEFAULT_FEATURES
-    from crazy_safegil.train.config import TrainConfig
+    from crazy_safegil.train.config import MAX_BATCH, MAX_EPOCHS, MAX_STEPS, TrainConfig
 
     d = TrainConfig()
     p = subparsers.add_parser(
@@ -20,16 +20,16 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="RUN_DIR",
                    help="run folder to write (model.pt, config.json, curves.png); new, or one `safegil train` "
                         "made, with --overwrite")
-    p.add_argument("--epochs", type=validate.arg_int(1, 1_000_000), default=d.epochs,
+    p.add_argument("--epochs", type=validate.arg_int(1, MAX_EPOCHS), default=d.epochs,
                    help=f"passes over the training frames (default {d.epochs})")
-    p.add_argument("--steps", type=validate.arg_int(1, 100_000_000), help="gradient steps instead of --epochs")
+    p.add_argument("--steps", type=validate.arg_int(1, MAX_STEPS), help="gradient steps instead of --epochs")
     p.add_argument("--hidden", default=",".join(map(str, d.hidden)), help="hidden widths (default 32,32,32)")
     p.add_argument("--activation", default=d.activation, help="tanh (default) or relu (the C exporter takes both)")
     p.add_argument("--features", default=",".join(DEFAULT_FEATURES),
                    help="inputs: names x,y,z,vx,vy,vz,roll,pitch,yaw,d0..d7,seen_m,seen_ux,seen_uy or groups "
                         "tof,seen,state,pos,vel,att (default y,vx,vy,tof,seen)")
     p.add_argument("--lr", type=validate.arg_float(0.0, 1.0, lo_open=True), default=d.lr, help="Adam learning rate")
-    p.add_argument("--batch-size", type=validate.arg_int(1, 1_000_000), default=d.batch_size,
+    p.add_argument("--batch-size", type=validate.arg_int(1, MAX_BATCH), default=d.batch_size,
                    help="frames per gradient step")
     p.add_argument("--weight-decay", type=validate.arg_float(0.0, 1.0), default=d.weight_decay,
                    help=f"L2 penalty on the weights (default {d.weight_decay:g})")

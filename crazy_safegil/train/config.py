@@ -11,6 +11,8 @@ from crazy_safegil.errors import UserError
 # The model's shape limits: what the C exporter and the STM32's RAM can hold is far smaller; these
 # keep a config.json from asking for more memory than any machine has.
 MAX_INPUTS, MAX_LAYERS, MAX_WIDTH = 64, 16, 4096
+# The ranges of --epochs, --steps and --batch-size (train/cli.py refuses others while parsing).
+MAX_EPOCHS, MAX_STEPS, MAX_BATCH = 1_000_000, 100_000_000, 1_000_000
 
 
 class TrainError(UserError):
@@ -39,14 +41,14 @@ class TrainConfig:
     threads: int = 1                 # torch threads: small MLPs train fastest on one (and share the machine)
 
     def __post_init__(self):
-        self.epochs = validate.integer(self.epochs, "--epochs", 1, 1_000_000)
+        self.epochs = validate.integer(self.epochs, "--epochs", 1, MAX_EPOCHS)
         if self.steps is not None:
-            self.steps = validate.integer(self.steps, "--steps", 1, 100_000_000)
-        self.batch_size = validate.integer(self.batch_size, "--batch-size", 1, 1_000_000)
+            self.steps = validate.integer(self.steps, "--steps", 1, MAX_STEPS)
+        self.batch_size = validate.integer(self.batch_size, "--batch-size", 1, MAX_BATCH)
         self.lr = validate.number(self.lr, "--lr", 0.0, 1.0, lo_open=True)
         self.weight_decay = validate.number(self.weight_decay, "--weight-decay", 0.0, 1.0)
         self.val_frac = validate.number(self.val_frac, "--val-frac", 0.0, 1.0, hi_open=True)
-        self.seed = validate.integer(self.seed, "--seed", 0, 2**32 - 1)
+        self.seed = validate.integer(self.seed, "--seed", 0, validate.SEED_MAX)
         self.input_margin = validate.number(self.input_margin, "input_margin", 0.0, 10.0)
         self.threads = validate.integer(self.threads, "threads", 1, 1024)
         if not self.hidden:

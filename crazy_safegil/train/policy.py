@@ -140,7 +140,7 @@ def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int |
         state = store.column(table, "observation.state")
         tof = store.column(table, "observation.tof")
         act = store.column(table, "action").astype(np.float32)
-        worst = float(np.nanmax(np.abs(np.where(np.isfinite(act), act, 0.0)), initial=0.0))
+        worst = float(np.abs(np.where(np.isfinite(act), act, 0.0)).max(initial=0.0))
         if worst > MAX_TILT_DEG:
             # A label no Crazyflie can fly is a damaged recording: refused before any training.
             raise TrainError(f"{d}: the action reaches {worst:.3g} deg, beyond the {MAX_TILT_DEG:g} deg any "
@@ -223,10 +223,6 @@ class _Fit:
 def _fit_problem(demos: Demonstrations, cfg: TrainConfig) -> _Fit:
     from crazy_safegil.train.bc import BCConfig, BCProblem
 
-    if not cfg.hidden or any(int(h) < 1 for h in cfg.hidden):
-        raise TrainError(f"--hidden must list positive widths, got {cfg.hidden}")
-    if cfg.steps is None and cfg.epochs < 1:
-        raise TrainError(f"--epochs must be >= 1, got {cfg.epochs}")
     idx = source_index(cfg.features)
     x_all = demos.raw[:, idx].astype(np.float32)
     y_all = demos.action.astype(np.float32)
