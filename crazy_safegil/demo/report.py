@@ -18,6 +18,16 @@ def _pct(v) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{100 * v:.0f}"
 
 
+def _bounds(c: dict) -> str:
+    """A pooled rate's interval in %, within 0-100 %."""
+    return f"[{_pct(max(c['lo'], 0.0))}, {_pct(min(c['hi'], 1.0))}]"
+
+
+def _points(d: dict) -> str:
+    """A pooled difference and its interval, in percentage points."""
+    return f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]"
+
+
 def table_markdown(res: DemoResult, metric: str = "collision_rate") -> str:
     """The pooled table at the table's demonstration count (`metric` collision_rate or goal_rate):
     per method and course the mean over pilots of each pilot's mean over its seeds, [the 95 %
@@ -33,7 +43,7 @@ def table_markdown(res: DemoResult, metric: str = "collision_rate") -> str:
     for m, by_course in table.items():
         label = METHOD_LABELS[m]
         rows.append(f"| **{label}** | pooled | " + " | ".join(
-            f"**{_pct(c['mean'])} %** [{_pct(max(c['lo'], 0.0))}, {_pct(min(c['hi'], 1.0))}]"
+            f"**{_pct(c['mean'])} %** {_bounds(c)}"
             for c in (by_course[s] for s in EVAL_SCENES)) + " |")
         for i, p in enumerate(pilots):
             rows.append(f"| {label} | {p} | " + " | ".join(f"{_pct(by_course[s]['per_pilot'][i])} %"
@@ -59,9 +69,7 @@ def reading_markdown(res: DemoResult) -> str:
             "| goal rate, SAFE-GIL - BC (points) [95 %] |",
             "|---|---|---|---|"]
     for c, d in read["courses"].items():
-        g = goal[c]
-        rows.append(f"| {c} | {100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}] | "
-                    f"{d['verdict']} | {100 * g['mean']:+.1f} [{100 * g['lo']:+.1f}, {100 * g['hi']:+.1f}] |")
+        rows.append(f"| {c} | {_points(d)} | {d['verdict']} | {_points(goal[c])} |")
     r = read["unseen_ratio"]
     rows.append(f"| unseen ({', '.join(UNSEEN)}), ratio SAFE-GIL / BC | {r['mean']:.2f} [{r['lo']:.2f}, "
                 f"{r['hi']:.2f}] | {r['verdict']} | |")
@@ -76,8 +84,7 @@ def sweep_markdown(res: DemoResult) -> list[str]:
             + " | unseen goal rate |", "|---|" + "---|" * (len(EVAL_SCENES) + 1)]
     for d, by in sweep.items():
         goal = np.mean([by["goal"][s]["mean"] for s in UNSEEN])
-        rows.append(f"| {float(d):g} | " + " | ".join(f"{_pct(by[s]['mean'])} % [{_pct(max(by[s]['lo'], 0))}, "
-                                                     f"{_pct(min(by[s]['hi'], 1))}]" for s in EVAL_SCENES)
+        rows.append(f"| {float(d):g} | " + " | ".join(f"{_pct(by[s]['mean'])} % {_bounds(by[s])}" for s in EVAL_SCENES)
                     + f" | {_pct(goal)} % |")
     return ["## dmax sweep (the paper's Table I question)", "",
             f"SAFE-GIL at {res.pooled['demos']} demonstrations with each dmax, pooled over pilots.", "", *rows, ""]
