@@ -359,7 +359,7 @@ class _Store:
                pause: Callable[[], None] = _no_pause) -> None:
         index = meta["episode_index"]
         task = meta.get("task", DEFAULT_TASK)
-        tasks_before = list(self.tasks)
+        n_tasks = len(self.tasks)
         if task not in self.tasks:
             self.tasks.append(task)
         start = self.episodes[-1]["dataset_to_index"] if self.episodes else 0
@@ -368,21 +368,24 @@ class _Store:
         data_path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         mchunk, mfile = _meta_file(index)
         key = (mchunk, mfile)
-        before = (list(self.episodes), dict(self.totals), self._tables.get(key))
+        # what _undo puts back: the commit only appends to the rows and tasks, and replaces totals' values
+        before = (len(self.episodes), n_tasks, dict(self.totals), self._tables.get(key))
         try:
             self._commit(meta, frames, outcome, status, pause, index, task, start, table, data_path, key)
         except (OSError, UserError):      # a full disk, a read-only folder, a planted link
-            self._undo(before, key, data_path, tasks_before)
+            self._undo(*before, key, data_path)
             raise
 
-    def _undo(self, before, key, data_path: Path, tasks: list[str]) -> None:
+    def _undo(self, n_episodes: int, n_tasks: int, totals: dict, table: pa.Table | None, key,
+              data_path: Path) -> None:
         """Put the dataset back as it was before a failed commit (a full disk, a read-only folder):
         first the episode table without the new row, then the new data file removed (which frees
         the space the rest needs), then the rest of the metadata. If a step fails, what is on disk
         still reads: a table row never points at a removed file; the journal (kept) is recovered
         once (_recover_locked knows an episode already in the table)."""
-        self.episodes, self.totals, self.tasks = before[0], before[1], tasks
-        table = before[2] if before[2] is not None else self._file_table(key, [])
+        del self.episodes[n_episodes:], self.tasks[n_tasks:]
+        self.totals = totals
+        table = table if table is not None else self._file_table(key, [])
         self._tables.pop(key, None)
         table_path = self.root / EPISODES_PATH.format(chunk_index=key[0], file_index=key[1])
         try:
