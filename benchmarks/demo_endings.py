@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crazy_safegil.course.geometry import in_goal
+from crazy_safegil.course.geometry import in_goal_at
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.demo import stages
 from crazy_safegil.demo.config import TRAIN_SCENES, DemoConfig
@@ -45,7 +45,7 @@ def classify(outcome: str, kind, xy_end, scene) -> str:
         if kind == "cylinder":
             return "crash: first row" if x < ROW_SPLIT_M else "crash: second row"
         return f"crash: {kind}"
-    if in_goal(np.array([[x, y]]), scene)[0]:
+    if in_goal_at(x, y, scene):
         return "time-out: in the box, not stopped"
     return "time-out: short of the box" if x < scene.goal_lo_m[0] else "time-out: beside or past the box"
 
