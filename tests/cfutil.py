@@ -1,6 +1,7 @@
 """Test helpers around real cflib classes: every wait has a timeout."""
 from __future__ import annotations
 
+import socket
 import threading
 import time
 
@@ -9,7 +10,9 @@ from cflib.crazyflie.log import LogConfig
 from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
 from crazy_safegil.course.frames import VZ, Z
+from crazy_safegil.dataset.store import DatasetWriter
 from crazy_safegil.teleop import landing
+from crazy_safegil.teleop.app import TeleopApp
 from crazy_safegil.teleop.flight import connect
 
 CONNECT_TIMEOUT_S = 15.0
@@ -18,6 +21,28 @@ CONNECT_TIMEOUT_S = 15.0
 def open_link(uri: str, cache_dir: str | None = None, timeout_s: float = CONNECT_TIMEOUT_S) -> SyncCrazyflie:
     """The app's own connect (SyncCrazyflie.open_link under a timeout)."""
     return connect(uri, timeout_s, cache_dir)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fly_app(uri: str, pilot, out, cfg, *, lockstep: bool, cache_dir=None):
+    """The app over cflib, recording into `out`; returns (app, the exception run() raised or None)."""
+    writer = DatasetWriter(out)
+    scf = connect(uri, cache_dir=cache_dir)
+    app = TeleopApp(scf.cf, cfg, pilot, writer, lockstep=lockstep)
+    raised = None
+    try:
+        app.run()
+    except BaseException as exc:  # noqa: BLE001 - the callers look at it
+        raised = exc
+    finally:
+        writer.close()
+        scf.close_link()
+    return app, raised
 
 
 def wait_params(scf: SyncCrazyflie, timeout_s: float = CONNECT_TIMEOUT_S) -> None:

@@ -1,6 +1,5 @@
 import os
 import shutil
-import socket
 import sys
 from pathlib import Path
 
@@ -25,16 +24,11 @@ def sim_link():
     link.forget_all()
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def udp_sim():
     """A real-time simulated drone served over UDP on loopback; yields (server, uri)."""
     import cflib.crtp
+    from cfutil import free_udp_port
 
     from crazy_safegil.course.scene import load_scene
     from crazy_safegil.sim.drone import SimulatedCrazyflie

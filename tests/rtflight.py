@@ -6,28 +6,19 @@ Used by tests/test_fly_realtime.py and benchmarks/landing_realtime.py.
 from __future__ import annotations
 
 import contextlib
-import socket
 
-from cfutil import Truth
+from cfutil import Truth, fly_app, free_udp_port
 
 from crazy_safegil.course.scene import load_scene
-from crazy_safegil.dataset.store import DatasetWriter
 from crazy_safegil.sim.drone import SimulatedCrazyflie
 from crazy_safegil.sim.impair import Impairment, ImpairmentConfig
 from crazy_safegil.sim.udp import UdpServer
-from crazy_safegil.teleop.app import FlyConfig, TeleopApp
-from crazy_safegil.teleop.flight import connect
+from crazy_safegil.teleop.app import FlyConfig
 
 # 20 % of the log samples lost, a 50 ms outage every 2 s on average, each packet up to 8 ms late.
 # The outages stay well under the app's 100 ms link timeout (a lost sample next to one adds 10 ms,
 # the jitter up to 8): a longer silence ends the episode as a lost link, an ending of its own.
 RADIO = ImpairmentConfig(drop=0.2, burst_s=0.05, bursts_per_s=0.5, jitter_s=0.008)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.contextmanager
@@ -39,7 +30,7 @@ def udp_drone(scene: str = "w22", seed: int = 0, impairment: ImpairmentConfig = 
     cflib.crtp.init_drivers()
     drone = SimulatedCrazyflie(load_scene(scene), seed=seed, noise_scale=noise)
     truth = Truth(drone)
-    server = UdpServer(drone, "127.0.0.1", _free_port())
+    server = UdpServer(drone, "127.0.0.1", free_udp_port())
     imp = Impairment(impairment)
     drone.sink = imp.wrap(drone.sink)
     imp.start()
@@ -53,15 +44,4 @@ def udp_drone(scene: str = "w22", seed: int = 0, impairment: ImpairmentConfig = 
 
 def fly(uri: str, pilot, out, cfg: FlyConfig, cache_dir=None):
     """The app over cflib in real time; returns (app, the exception run() raised or None)."""
-    writer = DatasetWriter(out)
-    scf = connect(uri, cache_dir=cache_dir)
-    app = TeleopApp(scf.cf, cfg, pilot, writer, lockstep=False)
-    raised = None
-    try:
-        app.run()
-    except BaseException as exc:  # noqa: BLE001 - the callers look at it
-        raised = exc
-    finally:
-        writer.close()
-        scf.close_link()
-    return app, raised
+    return fly_app(uri, pilot, out, cfg, lockstep=False, cache_dir=cache_dir)

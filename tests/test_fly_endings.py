@@ -12,7 +12,7 @@ import signal
 import time
 
 import pytest
-from cfutil import Truth
+from cfutil import Truth, fly_app
 
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.dataset import store
@@ -20,26 +20,15 @@ from crazy_safegil.dataset.check import validate
 from crazy_safegil.dataset.store import DatasetWriter
 from crazy_safegil.errors import Terminated
 from crazy_safegil.teleop import landing
-from crazy_safegil.teleop.app import FlyConfig, TeleopApp
-from crazy_safegil.teleop.flight import LinkError, connect
+from crazy_safegil.teleop.app import FlyConfig
+from crazy_safegil.teleop.flight import LinkError
 from crazy_safegil.teleop.pilots import ScriptedPilotDevice
 
 
 def fly(uri, pilot, out, **cfg):
     """The app over cflib; returns (app, the exception run() raised or None)."""
     scene = load_scene(uri.split("://")[1].split("?")[0])
-    writer = DatasetWriter(out)
-    scf = connect(uri, cache_dir=None)
-    app = TeleopApp(scf.cf, FlyConfig(scene=scene, **cfg), pilot, writer, lockstep=True)
-    raised = None
-    try:
-        app.run()
-    except BaseException as exc:  # noqa: BLE001 - the tests look at it
-        raised = exc
-    finally:
-        writer.close()
-        scf.close_link()
-    return app, raised
+    return fly_app(uri, pilot, out, FlyConfig(scene=scene, **cfg), lockstep=True)
 
 
 def scripted_with(at_step, action, scene="w22", seed=0):

@@ -88,7 +88,7 @@ def one_line(argv) -> str:
 
 
 def test_connection_errors_say_what_to_do(tmp_path):
-    from conftest import free_udp_port
+    from cfutil import free_udp_port
     from test_export_flash import crazyradio_present, stm32_image
 
     port = free_udp_port()

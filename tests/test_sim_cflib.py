@@ -397,7 +397,7 @@ def test_udp_link_passes_to_the_next_sender_once_the_client_is_silent(caplog):
     import socket
     import struct
 
-    from conftest import free_udp_port
+    from cfutil import free_udp_port
 
     from crazy_safegil.course.scene import load_scene
     from crazy_safegil.sim.drone import SimulatedCrazyflie
