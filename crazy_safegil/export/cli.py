@@ -81,17 +81,13 @@ def register_nested(command: str, parser) -> None:
 def check_not_replaced(overwrite: bool, c_dir=None, c_files=(), onnx=None) -> None:
     """The overwrite rule of train and sim-eval for the exporters, before any work: an existing --onnx
     file or C file in --c is replaced only with --overwrite (and then only one this project wrote)."""
-    from pathlib import Path
-
+    from crazy_safegil.export.writer import check_c_dir
     from crazy_safegil.files import check_output_file
 
     if onnx is not None:
         check_output_file(onnx, overwrite, "--onnx", "ONNX model")
     if c_dir is not None:
-        for name in c_files:
-            path = Path(c_dir) / name
-            if path.exists() or path.is_symlink():
-                check_output_file(path, overwrite, "--c", "generated C file")
+        check_c_dir(c_dir, c_files, overwrite=overwrite)
 
 
 def run_guidance_export(args) -> int:

@@ -59,17 +59,18 @@ def check_onnx(model, policy: FoldedPolicy, onnx_bytes: bytes, n: int = 2000) ->
     return float(np.abs(got - ref).max())
 
 
-def check_c_dir(c_dir, names, flag: str = "--c") -> Path:
+def check_c_dir(c_dir, names, flag: str = "--c", overwrite: bool = True) -> Path:
     """Where the C files `names` may go (before any work): a new folder, or an existing one (e.g.
-    firmware_policy/src) whose files of those names, if any, were generated here; never a file, a
-    link, nor a place crazy_safegil/files.py refuses (inside a dataset, `.`, home)."""
+    firmware_policy/src) whose files of those names, if any, were generated here (and, without
+    `overwrite`, are not there at all); never a file, a link, nor a place crazy_safegil/files.py
+    refuses (inside a dataset, `.`, home)."""
     c_dir = Path(c_dir)
     check_output_place(c_dir, flag)
     if c_dir.exists() and not c_dir.is_dir():
         raise ExportError(f"{flag} {c_dir} is a file; give a directory")
     for name in names:
         if (c_dir / name).exists() or (c_dir / name).is_symlink():
-            check_output_file(c_dir / name, True, flag, "generated C file")
+            check_output_file(c_dir / name, overwrite, flag, "generated C file")
     return c_dir
 
 
