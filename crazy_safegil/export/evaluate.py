@@ -113,13 +113,7 @@ class SideBySide(OnboardApp):
         for i, (app, cs, active) in enumerate(zip(self.apps, self.copy_slices, self.active)):
             if i in in_group:
                 continue
-            sl = slice(cs.start * self.n, cs.stop * self.n)
-            out = app.step(AppInputs(inputs.t_s, inputs.state[sl], inputs.tof_mm[sl])) if active else None
-            if out is None:
-                out = AppCommand(0.0, 0.0, self.hover_z_m, True)
-            elif not isinstance(out, AppCommand):
-                out = AppCommand(*out)
-            self._put(i, out, roll, pitch, z, valid)
+            self._put(i, self._ask(app, cs, active, inputs), roll, pitch, z, valid)
         return AppCommand(roll, pitch, z, valid)
 
     def _make_group(self, total: int):
@@ -139,15 +133,19 @@ class SideBySide(OnboardApp):
         roll[sl], pitch[sl], z[sl] = (np.asarray(v, np.float64) for v in out[:3])
         valid[sl] = np.asarray(out[3], bool)
 
+    def _ask(self, app, cs: slice, active: bool, inputs: AppInputs) -> AppCommand:
+        """What one app commands its copies (cs) this step; level hover when it is not asked."""
+        sl = slice(cs.start * self.n, cs.stop * self.n)
+        out = app.step(AppInputs(inputs.t_s, inputs.state[sl], inputs.tof_mm[sl])) if active else None
+        if out is None:                    # control left to the radio: level hover, not a fallback
+            return AppCommand(0.0, 0.0, self.hover_z_m, True)
+        return out if isinstance(out, AppCommand) else AppCommand(*out)
+
     def _step_each(self, inputs: AppInputs) -> AppCommand:
         parts = []
         for app, cs, active in zip(self.apps, self.copy_slices, self.active):
-            sl, width = slice(cs.start * self.n, cs.stop * self.n), (cs.stop - cs.start) * self.n
-            out = app.step(AppInputs(inputs.t_s, inputs.state[sl], inputs.tof_mm[sl])) if active else None
-            if out is None:                    # control left to the radio: level hover, not a fallback
-                out = AppCommand(0.0, 0.0, self.hover_z_m, True)
-            elif not isinstance(out, AppCommand):
-                out = AppCommand(*out)
+            width = (cs.stop - cs.start) * self.n
+            out = self._ask(app, cs, active, inputs)
             parts.append([np.broadcast_to(np.asarray(v, np.float64 if k < 3 else bool), (width,))
                           for k, v in enumerate(out)])
         return AppCommand(*(np.concatenate(col) for col in zip(*parts)))
