@@ -591,7 +591,7 @@ class TeleopApp:
             stopped = geometry.stopped_in_goal(
                 obs.get("sim.x", obs["stateEstimate.x"]), obs.get("sim.y", obs["stateEstimate.y"]),
                 obs.get("sim.vx", obs["stateEstimate.vx"]), obs.get("sim.vy", obs["stateEstimate.vy"]), self.cfg.scene)
-            self._ep["goal_held_s"] = geometry.goal_held_s(self._ep.get("goal_held_s", 0.0), stopped, PERIOD_S)
+            self._ep["goal_held_s"] = geometry.goal_held_s(self._ep["goal_held_s"], stopped, PERIOD_S)
             if geometry.reached_goal(self._ep["goal_held_s"]):
                 self._close_episode("goal")
                 self._begin_landing("goal")
@@ -649,7 +649,7 @@ class TeleopApp:
                                               guided, self.cfg.dmax if guided else 0.0)
         self._ep = {"index": index, "frames": 0, "t0_ms": None, "xy": [], "values": [],
                     "link_lost_frames": 0, "last_wall": time.perf_counter(),
-                    "telemetry_missed": 0, "gap_steps": 0, "longest_gap_steps": 0}
+                    "telemetry_missed": 0, "gap_steps": 0, "longest_gap_steps": 0, "goal_held_s": 0.0}
 
     def _close_episode(self, outcome: str) -> None:
         ep = self._ep

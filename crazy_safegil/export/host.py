@@ -223,6 +223,7 @@ class PolicySet:
         self._mems = np.zeros(len(self.policies), np.uintp)
         self._mem_of: list = [None] * len(self.policies)       # the arrays behind _mems (kept alive)
         self._asked = np.empty(len(self.policies), np.int32)
+        self._everyone = np.ones(len(self.policies), bool)      # asked=None, without a new array a step
         self._angles = np.empty(len(self.policies), np.float32)
         # preallocated: the inputs as the C reads them, and its answers
         self.state = np.zeros((self.n_rows, STATE_DIM), np.float32)
@@ -256,7 +257,7 @@ class PolicySet:
                              f"{TOF_ZONES}], got {s.shape} and {t.shape}")
         np.copyto(self.state, s, casting="unsafe")      # the float32 rounding CPolicy.command's astype does
         np.copyto(self.tof, t if t.dtype == np.uint16 else np.clip(t, 0, 65535), casting="unsafe")
-        asked = np.ones(len(self.policies), bool) if asked is None else np.asarray(asked, bool)
+        asked = self._everyone if asked is None else np.asarray(asked, bool)
         np.multiply(self.counts, asked, out=self._asked, casting="unsafe")
         self._angles[:] = max_angle_deg
         self._memories(asked)
