@@ -17,7 +17,7 @@ One step:
 Anything in doubt ends in a landing (teleop/landing.py: one descent to the floor, then the stop):
 telemetry older than 100 ms is a lost link (the episode ends, the app lands, blind if it must, and
 ends the session when the link stays lost for link_give_up_s); an unplugged gamepad turns guidance
-off and lands; a low battery, Ctrl-C, SIGTERM and any error inside the loop land and end it: the
+off, lands and ends the session; a low battery, Ctrl-C, SIGTERM and any error inside the loop land and end it: the
 drone is landed first, then the dataset is closed, then the error is reported. Only the emergency
 stop (RB) cuts the motors in the air, because the pilot asked for exactly that. NaN never reaches
 the drone: every command is checked before it is sent.
@@ -167,10 +167,49 @@ class EpisodeSummary:
     mean_value_m: float
 
 
+@dataclass
+class FlightStatus:
+    """What the pilot's status line shows of the latest step (teleop/status_line.py)."""
+    state: str                      # idle, takeoff, flying, landing, crashed
+    episode: int                    # the episode flown or next to fly, 1-based
+    episodes: int                   # of the session's --episodes
+    vbat_v: float                   # battery (NaN: not logged yet)
+    link_quality: float | None      # cflib's radio link quality (%), None over a link that has none (sim://, udp://)
+    link_lost: bool
+    telemetry_missed: int           # steps of the open episode that saw no fresh state sample
+    height_m: float                 # the state estimate's z
+    guided: bool
+    value_m: float                  # V at the last flying step (NaN: none yet)
+    d_deg: float                    # |d| of the last flying step's disturbance (deg)
+    filtered: bool                  # the last-resort filter engaged at the last flying step
+
+
+class FlightObserver:
+    """What the app tells whoever shows the flight (the `fly` command's status line), as it happens.
+    Called on the loop's thread: an observer returns at once. This one ignores everything (the
+    demo's collection flies quiet)."""
+
+    def state_changed(self, app: "TeleopApp", state: str, why: str | None) -> None:
+        """take-off, flying, landing (why: goal, timeout, land, SIGINT, ...), idle."""
+
+    def episode_started(self, app: "TeleopApp", index: int, seed: int) -> None:
+        """Episode `index` (the dataset's) begins recording."""
+
+    def crashed(self, app: "TeleopApp", index: int | None, xyz_m: tuple[float, float, float]) -> None:
+        """The drone crashed at xyz_m (index: the episode it ended, None before one began)."""
+
+    def episode_ended(self, app: "TeleopApp", summary: EpisodeSummary) -> None:
+        """An episode was kept (one with no frame is not: the app logs a warning instead)."""
+
+    def step(self, app: "TeleopApp") -> None:
+        """Once per loop step (100 Hz): `app.status()` gives what to show."""
+
+
 class TeleopApp:
     def __init__(self, cf, cfg: FlyConfig, pilot, writer: DatasetWriter | None, model=None, view=None, hud=None,
-                 lockstep: bool = False, onboard=None):
+                 lockstep: bool = False, onboard=None, observer: FlightObserver | None = None):
         self.cf, self.cfg, self.pilot = cf, cfg, pilot
+        self.observer = observer if observer is not None else FlightObserver()
         # The dataset writer and the view's sends run on threads of their own (teleop/recorder.py,
         # rerun_view.py): the loop only queues calls, and the threads work while it sleeps.
         self.window = IdleWindow()
@@ -214,6 +253,11 @@ class TeleopApp:
         # does not hand its seed on (nor does a lockstep simulator fly that empty episode again).
         self._begun = 0
         self._empty_in_a_row = 0
+        # What the status line shows of the latest step (status()): the telemetry read, and V, |d|
+        # and the filter of the last flying step.
+        self._obs: dict = {}
+        self._shown = (math.nan, 0.0, False)
+        self._unplugged_airborne = False     # the pad was unplugged with the drone off the floor
 
     # ------------------------------------------------------------------ the loop
     def run(self) -> list[EpisodeSummary]:
@@ -253,6 +297,10 @@ class TeleopApp:
             sys.setswitchinterval(switch)
         if failure is not None:
             raise failure
+        if self.ending == "gamepad_unplugged":
+            log.warning("the gamepad was unplugged: %s, session ended with %d episode(s) kept; plug it in and "
+                        "fly again", "landed" if self._unplugged_airborne else "on the ground",
+                        len(self.episodes))
         if self.ending in ("SIGINT", "SIGTERM"):
             raise Terminated(self.ending, f"stopped by {self.ending}: landed, {len(self.episodes)} episode(s) kept")
         if self.ending == "takeoff_failed":
@@ -297,6 +345,7 @@ class TeleopApp:
             if any(ev.type == pygame.QUIT for ev in events):
                 self._handle_actions({"quit"})
             self._step(events)
+            self._tell("step")
             self.stats.cpu_s.append(time.thread_time() - t_cpu)
             # Pace the loop.
             if self.lockstep:
@@ -352,6 +401,8 @@ class TeleopApp:
     def _land_now(self) -> None:
         """Descend from wherever the drone is (estimate, or the last setpoint when blind), then stop."""
         if self.state != State.IDLE and not self._crashed(self.tel.snapshot()):
+            if self.state != State.LANDING:
+                self._tell("state_changed", State.LANDING, self.ending)
             if self.lockstep:
                 def wait():
                     timeout = PERIOD_S if self.link_lost else self.cfg.lockstep_link_timeout_s
@@ -389,6 +440,7 @@ class TeleopApp:
     # ------------------------------------------------------------------ one step
     def _step(self, events) -> None:
         obs = self.tel.snapshot()
+        self._obs = obs
         ts = obs.get("timestamp_ms")
         # A rebooting simulator is silent for a moment: its reset has a timeout of its own.
         if not self.lockstep and self._reset_wait is None and self._telemetry_age_s() > self.cfg.link_timeout_s:
@@ -417,6 +469,10 @@ class TeleopApp:
             self.cf.commander.send_stop_setpoint()
             return
         if crashed:
+            self._tell("crashed", self._ep["index"] if self._ep is not None else None,
+                                  (obs.get("sim.x", obs.get("stateEstimate.x", math.nan)),
+                                   obs.get("sim.y", obs.get("stateEstimate.y", math.nan)),
+                                   obs.get("stateEstimate.z", math.nan)))
             if self.state == State.TAKEOFF:
                 # A drone that crashes on every take-off (a start inside an obstacle) must not be
                 # reset and launched again for ever.
@@ -471,6 +527,7 @@ class TeleopApp:
                 filtered = True
                 applied = safe[0].tolist()
                 rec.d = [0.0] * len(rec.d)
+        self._shown = (value, math.hypot(float(rec.d[0]), float(rec.d[1])), filtered)
         a_roll, a_pitch = (_clip(float(v), lim) for v in applied)
         if not (math.isfinite(a_roll) and math.isfinite(a_pitch)):
             # Something downstream of the pilot gave NaN: fly the pilot (already clipped), not level.
@@ -512,11 +569,14 @@ class TeleopApp:
             log.warning("emergency stop")
             return
         if "gamepad_removed" in actions:
-            # Nobody is flying it any more: land (the session waits for a pad; plugged in again, it flies on).
-            log.warning("gamepad removed: guidance off, landing")
+            # Nobody is flying it any more: guidance off, land and end the session; run() says so
+            # once the drone is down (one line, not one here and one there).
             self.guidance_on = False
+            self._unplugged_airborne = self.state != State.IDLE
             self._close_episode("pilot_lost")
             self._begin_landing("pilot_lost")
+            if self.ending is None:
+                self.ending = "gamepad_unplugged"
         if "quit" in actions:
             self._close_episode("stopped")
             self.request_end("quit")
@@ -540,7 +600,7 @@ class TeleopApp:
     def _begin_landing(self, why: str) -> None:
         if self.state in (State.TAKEOFF, State.FLYING):
             self._descent = landing.Descent(self._z_sp)
-            self._set_state(State.LANDING)
+            self._set_state(State.LANDING, why)
 
     def _on_link_lost(self) -> None:
         if not self.link_lost:
@@ -568,9 +628,32 @@ class TeleopApp:
             self._close_episode("low_battery")
             self.request_end("low_battery")
 
-    def _set_state(self, state: str) -> None:
+    def _set_state(self, state: str, why: str | None = None) -> None:
+        if state != self.state:
+            self._tell("state_changed", state, why)
         self.state = state
         self._t_state = 0.0
+
+    def _tell(self, event: str, *args) -> None:
+        """The observer's `event`; a display that fails is dropped (logged once), the flight goes on."""
+        try:
+            getattr(self.observer, event)(self, *args)
+        except Exception:  # noqa: BLE001 - showing the flight must never end it (nor a landing)
+            log.exception("the flight display failed: flying on without it")
+            self.observer = FlightObserver()
+
+    def status(self) -> FlightStatus:
+        """The latest step as the status line shows it (asked by the observer, not every step)."""
+        obs, (value, d_deg, filtered) = self._obs, self._shown
+        state = "crashed" if self.state == State.IDLE and self._crashed(obs) else self.state
+        kept = len(self.episodes)
+        return FlightStatus(
+            state=state, episode=min(kept + 1, self.cfg.episodes) if self._ep is None else kept + 1,
+            episodes=self.cfg.episodes, vbat_v=float(obs.get("pm.vbat", math.nan)),
+            link_quality=self.tel.link_quality, link_lost=self.link_lost,
+            telemetry_missed=self._ep["telemetry_missed"] if self._ep is not None else 0,
+            height_m=float(obs.get("stateEstimate.z", math.nan)),
+            guided=self.guidance_on and self._guided is not None, value_m=value, d_deg=d_deg, filtered=filtered)
 
     # ------------------------------------------------------------------ the scripted pilot's episodes
     def _autopilot_episodes(self, obs) -> None:
@@ -650,6 +733,7 @@ class TeleopApp:
         self._ep = {"index": index, "frames": 0, "t0_ms": None, "xy": [], "values": [],
                     "link_lost_frames": 0, "last_wall": time.perf_counter(),
                     "telemetry_missed": 0, "gap_steps": 0, "longest_gap_steps": 0, "goal_held_s": 0.0}
+        self._tell("episode_started", index, seed)
 
     def _close_episode(self, outcome: str) -> None:
         ep = self._ep
@@ -683,6 +767,7 @@ class TeleopApp:
             self.writer.end_episode(outcome, telemetry_missed=ep["telemetry_missed"],
                                     telemetry_longest_gap_s=longest_gap_s)
         self.episodes.append(summary)
+        self._tell("episode_ended", summary)
 
     def _min_clearance(self, xy: list) -> float:
         """The episode's closest approach, over its recorded positions at once, not per step in the

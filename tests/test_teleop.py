@@ -204,6 +204,36 @@ def test_gamepad_removal_turns_guidance_off_and_lands(sim_link, tmp_path, coarse
     assert validate(tmp_path / "ds") == []
 
 
+def test_an_unplugged_pad_lands_says_so_and_ends_the_session(sim_link, tmp_path, pad, caplog):
+    # Three episodes asked: the unplug, not the episode count, ends the session (issue 32 item 6).
+    uri = lockstep("w22")
+    script = {1: [PLUG], 3: [press(0)], 5: [release(0)], 200: [press(3)], 202: [release(3)], 230: [UNPLUG]}
+    truth = Truth(sim_link.get_drone(uri))
+    held = {}
+
+    def guard(k, frame):                     # a session that waits for a pad instead: ended by the test
+        if k > 1500 and held["app"].ending is None:
+            held["app"].request_end("test_guard")
+
+    timeline = Timeline(pad, script, guard)
+    scene = load_scene("w22")
+    scf = connect(uri, cache_dir=None)
+    writer = DatasetWriter(tmp_path / "ds")
+    try:
+        held["app"] = app = TeleopApp(scf.cf, FlyConfig(scene=scene, episodes=3), timeline, writer, lockstep=True)
+        with caplog.at_level("WARNING", logger="crazy_safegil.teleop.app"):
+            episodes = app.run()
+    finally:
+        writer.close()
+        scf.close_link()
+    assert app.ending == "gamepad_unplugged" and [e.outcome for e in episodes] == ["pilot_lost"]
+    assert timeline.k < 230 + 1000                                   # ended after the landing, not later
+    truth.assert_landed()
+    said = [r.getMessage() for r in caplog.records if "unplugged" in r.getMessage()]
+    assert len(said) == 1 and "landed" in said[0] and "ended" in said[0], said
+    assert validate(tmp_path / "ds") == []
+
+
 def test_link_loss_is_detected_and_recorded(sim_link, tmp_path, monkeypatch):
     detected = []
     on_link_lost = TeleopApp._on_link_lost
