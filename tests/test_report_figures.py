@@ -25,14 +25,14 @@ DEMOS = (1, 3, 10)
 
 def study_result(methods=("bc", "safegil"), system="dubins") -> dict:
     """Three seeds of each method whose collision rates spread so widely that a t-interval over
-    them crosses 0 and 1 (what made the old axis run from -0.8 to 2.0)."""
+    them crosses 0 and 1 (what made the old axis run from -0.8 to 2.0), and costs whose interval crosses 0."""
     runs = []
     for m in methods:
         for k in DEMOS:
             for s, c in enumerate((0.0, 0.9, 0.1) if m == "bc" else (0.0, 0.05, 0.05)):
                 runs.append({"method": m, "seed_base": 0, "demos": k, "seed": s, "dmax": 0.4, "trials": 20,
                              "collision_rate": c, "goal_rate": 1.0 - c, "timeout_rate": 0.0, "left_area_rate": None,
-                             "cost": 2.0 + s + 0.1 * k, "filter_rate": 0.0, "data_value_mean": 1.0,
+                             "cost": (0.5, 9.0, 1.0)[s] + 0.1 * k, "filter_rate": 0.0, "data_value_mean": 1.0,
                              "data_value_hist": list(np.arange(50) % 7 + (m == "safegil"))})
     comparisons = [(a, b) for a, b in (("safegil", "bc"), ("safegil", "gaussian")) if {a, b} <= set(methods)]
     noise = {"units": "control units", "safegil": "|d*| = dbar", "gaussian": "N(0, 0.1^2)", "uniform": "U(-0.4, 0.4)",
@@ -98,6 +98,9 @@ def test_study_curves_clip_rates_to_0_1_and_label_their_units(system):
     for coll in rate.collections:                       # the 95 % bands stay within the axis
         ys = np.concatenate([p.vertices[:, 1] for p in coll.get_paths()])
         assert ys.min() >= 0.0 and ys.max() <= 1.0
+    assert cost.get_ylim()[0] == 0.0                    # a cost (a sum of distances) is never negative
+    for coll in cost.collections:
+        assert np.concatenate([p.vertices[:, 1] for p in coll.get_paths()]).min() >= 0.0
     assert "better" in rate.get_ylabel() and "better" in cost.get_ylabel()
     assert ("(m²)" if system == "taxi" else "m·steps)") in cost.get_ylabel()       # a unit
     for ax in (rate, cost):

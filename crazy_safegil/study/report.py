@@ -37,14 +37,16 @@ def _fmt(m, s, digits=2):
 
 
 def _ci(row: dict, f: str, digits: int = 2) -> str:
-    """mean [95 % interval] of metric f in a summary row; a rate's interval is clipped to [0, 1]
-    (the t-interval is symmetric and can cross the bounds a rate cannot)."""
+    """mean [95 % interval] of metric f in a summary row; a rate's interval is clipped to [0, 1] and a
+    cost's to >= 0 (the t-interval is symmetric and can cross the bounds a rate or cost cannot)."""
     m = row.get(f"{f}_mean")
     if m is None:
         return "-"
     lo, hi = row[f"{f}_lo"], row[f"{f}_hi"]
     if f.endswith("_rate"):
         lo, hi = max(lo, 0.0), min(hi, 1.0)
+    elif f == "cost":
+        lo = max(lo, 0.0)
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
@@ -161,11 +163,14 @@ def curves_figure(result: dict, methods: list):
                           for s in ("mean", "lo", "hi"))
             if f.endswith("_rate"):     # the t-interval is symmetric and crosses bounds a rate cannot
                 lo, hi = np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0)
+            else:                       # ... and below 0, which a cost (a sum of distances) cannot
+                lo = np.maximum(lo, 0.0)
             ax.plot(k, mu, "o-", color=COLORS[m], label=m, clip_on=False)   # a rate of 0 shows whole
             ax.fill_between(k, lo, hi, color=COLORS[m], alpha=0.15)   # 95 % interval over seeds
     axes[0].set_ylabel(_rate_label("collision_rate", taxi))
     axes[0].set_ylim(0.0, 1.0)
     axes[1].set_ylabel(_cost_label(taxi))
+    axes[1].set_ylim(bottom=0.0)
     ks = sorted({r["demos"] for r in result["summary"]})
     for ax in axes:
         ax.set_xlabel("demonstrations"); ax.grid(alpha=0.3)
@@ -175,7 +180,8 @@ def curves_figure(result: dict, methods: list):
         ax.get_xaxis().set_major_formatter(plt.matplotlib.ticker.ScalarFormatter())
         ax.get_xaxis().set_minor_formatter(plt.matplotlib.ticker.NullFormatter())
     axes[0].legend(fontsize=8)
-    fig.suptitle("mean over seeds; band: 95 % t-interval over seeds (a rate's within [0, 1])", fontsize=9)
+    fig.suptitle("mean over seeds; band: 95 % t-interval over seeds (a rate's within [0, 1], a cost's >= 0)",
+                 fontsize=9)
     return fig
 
 
