@@ -21,7 +21,7 @@ def main() -> int:
     ap.add_argument("--ray", action="store_true", help="on a local Ray cluster instead of the process pool")
     a = ap.parse_args()
     cmd = [sys.executable, "-m", "crazy_safegil.cli", "study", "dubins", "--jobs", "2",
-           "--out", f"{a.out}/results.json", "--quiet"]
+           "--out", a.out, "--quiet"]
     if a.ray:
         cmd += ["--ray"]
     if not a.no_ablation:

@@ -87,9 +87,16 @@ def test_no_default_none_noise():
 
 
 def test_every_out_says_file_or_folder():
-    vague = [f"{_name(c, a)}: {a.help!r}" for c, a in ACTIONS if "--out" in a.option_strings
-             and not any(w in (a.help or "").lower() for w in ("file", "folder"))]
-    assert not vague, f"--out whose help does not say whether it is a file or a folder: {vague}"
+    """--out is a folder (metavar DIR or NAME_DIR) where a command writes several files (study's
+    results, json, md and figures, included) and a file (metavar FILE or FILE.ext) where it writes
+    one; the metavar and the help text agree."""
+    outs = [(c, a) for c, a in ACTIONS if "--out" in a.option_strings]
+    assert len(outs) >= 9
+    vague = [f"{_name(c, a)} {a.metavar}: {a.help!r}" for c, a in outs
+             if not ((str(a.metavar).endswith("DIR") and "folder" in a.help.lower())
+                     or (str(a.metavar).startswith("FILE") and "file" in a.help.lower()))]
+    assert not vague, f"--out whose metavar (DIR / FILE.ext) and help do not say file or folder alike: {vague}"
+    assert dict((c, a.metavar) for c, a in outs)["study"] == "DIR"      # several files: a folder
 
 
 def _imported_by_parsing(command: str) -> list[str]:

@@ -19,7 +19,7 @@ def test_study_writes_results_table_and_plots(tmp_path):
     out = tmp_path / "s" / "results.json"
     rc = main(["study", "dubins", "--methods", "bc,safegil,bc+filter", *TINY, "--grid", "21,21,16",
                "--ablate-dmax", "0.3,0.6", "--seed-bases", "3,4", "--cache-dir", str(tmp_path / "cache"),
-               "--out", str(out), "--quiet"])
+               "--out", str(out.parent), "--quiet"])
     assert rc == 0
     res = json.loads(out.read_text())
     assert {"runs", "summary", "paired", "config", "ablation", "execution", "timing"} <= set(res)
@@ -68,6 +68,8 @@ def _one_error_line(capsys, argv, needle):
     (["study", "dubins", "--ablate-dmax", "0.2,2"], "--ablate-dmax must be in [0, 1], got 2"),
     (["study", "dubins", "--seeds", "0"], "--seeds must be in [1, 1000], got 0"),
     (["study", "dubins", "--horizon", "0"], "--horizon must be in (0, 1000] s, got 0"),
+    # --out is the results folder, as every other command's --out that writes several files
+    (["study", "dubins", "--out", "out/r.json"], "--out is the results folder"),
     (["study", "dubins", "--demos", "1e20"], "--demos must be in [1, 10000], got 100000000000000000000"),
 ])
 def test_bad_input_is_one_line(capsys, argv, needle):
@@ -81,8 +83,8 @@ def test_ray_address_that_does_not_answer(capsys, tmp_path):
         port = s.getsockname()[1]
     _one_error_line(capsys, ["study", "dubins", *TINY, "--grid", "21,21,16", "--cache-dir", str(tmp_path),
                              "--methods", "bc", "--no-plots", "--ray", f"127.0.0.1:{port}",
-                             "--out", str(tmp_path / "r.json")], "does not answer")
-    assert not (tmp_path / "r.json").exists()
+                             "--out", str(tmp_path / "r")], "does not answer")
+    assert not (tmp_path / "r" / "results.json").exists()
 
 
 def test_value_file_for_another_system(tmp_path, capsys):

@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--full", action="store_true", help="the paper-sized study (longer)")
     p.add_argument("--tiny", action="store_true", help="a smoke test of the pipeline (about a minute; its numbers "
                                                        "mean nothing)")
-    p.add_argument("--out", default="out/demo", help="report folder to write (default out/demo)")
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="report folder to write (default out/demo)")
     p.add_argument("--cache", default="cache/demo", help="folder of the stage cache (default cache/demo)")
     p.add_argument("--trials", type=validate.arg_int(1, 10_000), default=None,
                    help=f"evaluation flights per cell (default: {DemoConfig().trials}; --tiny "

@@ -22,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                     "and grid.npz into --out. A folder already built with the same settings "
                                     "is kept (--force rebuilds).")
     b.add_argument("--scene", required=True, help="built-in scene (w11, w22, w23, w22c, empty) or a .json path")
-    b.add_argument("--out", required=True, help="guidance model folder to write (new, or one this command made)")
+    b.add_argument("--out", required=True, metavar="DIR",
+                   help="guidance model folder to write (new, or one this command made)")
     b.add_argument("--cell", type=validate.arg_float(0.02, 1.0, unit="m"), default=None, metavar="M",
                    help="grid position resolution (m) (default: 0.15)")
     b.add_argument("--v-points", type=validate.arg_int(3, 201), default=None,
@@ -47,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                          description="Draw the grid's and the network's V = 0 contours and d* arrows on "
                                      "position slices at one velocity and dbar, over the scene.")
     pl.add_argument("dir", metavar="DIR", help="a folder written by `safegil guidance build`")
-    pl.add_argument("--out", default=None, help="figure file to write (.png, .pdf or .svg; default DIR/slices.png)")
+    pl.add_argument("--out", default=None, metavar="FILE.png",
+                    help="figure file to write (.png, .pdf or .svg; default DIR/slices.png)")
     pl.add_argument("--dbar", type=validate.arg_float(0.0, 1.0), default=0.3, help="disturbance level of the slices")
     pl.add_argument("--v", type=validate.arg_float(-10.0, 10.0, unit="m/s"), nargs=2, default=(0.5, 0.0),
                     metavar=("VX", "VY"),

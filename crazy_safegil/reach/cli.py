@@ -106,7 +106,8 @@ def register(subparsers) -> None:
     p.add_argument("--dbar", help="disturbance levels D[,D...] (fractions of each input's disturbance scale)")
     p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), help="with --levels: K levels evenly from 0 to X")
     p.add_argument("--levels", type=validate.arg_int(1, 101), help="with --dmax: how many dbar levels")
-    p.add_argument("--out", required=True, help="value file to write (.npz; the suffix is added if missing)")
+    p.add_argument("--out", required=True, metavar="FILE.npz",
+                   help="value file to write (.npz; the suffix is added if missing)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="system parameter, e.g. v=1.0")
     p.add_argument("--scheme", default="weno3", choices=SCHEMES,
@@ -149,7 +150,8 @@ def register(subparsers) -> None:
                    help="fix an axis, e.g. theta=0 (repeat, or comma-separate, for more)")
     q.add_argument("--dbar", type=validate.arg_float(0.0, 1.0),
                    help="disturbance level (default: the largest in the file)")
-    q.add_argument("--out", required=True, help="figure file to write (.png, .pdf or .svg; .png if no suffix)")
+    q.add_argument("--out", required=True, metavar="FILE.png",
+                   help="figure file to write (.png, .pdf or .svg; .png if no suffix)")
     q.add_argument("--arrows", type=validate.arg_int(0, 100), default=15, help="arrows per side (0: none)")
     q.add_argument("--lookahead", type=validate.arg_float(0.0, 60.0, lo_open=True, unit="s"), default=1.0,
                    help="s, for the arrow directions")

@@ -40,8 +40,9 @@ def register(sub) -> None:
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="run the tasks on Ray: alone, a local cluster of --jobs CPUs started for the study; "
                         "with HOST:PORT (or ray://HOST:PORT, or auto) an existing cluster")
-    p.add_argument("--out", default=None, help="results file to write (.json; the table and figures go beside it; "
-                        "default out/study-SYSTEM/results.json)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="results folder to write: results.json, results.md and the figures "
+                        "(new, or one a study wrote; default out/study-SYSTEM)")
     p.add_argument("--value", default=None, help="use this value-function .npz instead of the cached computation")
     p.add_argument("--grid", default=None, help="value grid N,N,N (default dubins 51,51,36, taxi 81,5,61)")
     p.add_argument("--horizon", type=validate.arg_float(0.0, 1000.0, lo_open=True, unit="s"), default=None,
@@ -104,7 +105,7 @@ def run(args) -> int:
     from crazy_safegil.study import report
     from crazy_safegil.study.runner import run_study
     cfg = config_from_args(args)
-    out = report.check_out(args.out or f"out/study-{cfg.system}/results.json")
+    out = report.check_out(args.out or f"out/study-{cfg.system}")
     result = run_study(cfg, quiet=args.quiet)
     command = "safegil " + " ".join(shlex.quote(a) for a in (getattr(args, "argv", None) or sys.argv[1:]))
     result["command"] = command

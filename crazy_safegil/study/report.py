@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crazy_safegil.errors import UserError
 from crazy_safegil.files import MADE_BY, atomic_write_bytes, check_output_file
 
 COLORS = {"bc": "tab:blue", "safegil": "tab:orange", "gaussian": "tab:green", "uniform": "tab:purple",
@@ -303,10 +304,15 @@ def figure_groups(present: set) -> dict:
     return out
 
 
-def check_out(out: str | Path) -> Path:
-    """Where write() may put results.json and the .md beside it: new files, or ones a study wrote
-    (crazy_safegil/files.py check_output_file). Call it before the study runs."""
-    out = check_output_file(out, True, "--out", "study result")
+def check_out(folder: str | Path) -> Path:
+    """The results.json of the results folder `folder` (--out), where write() may put it and the .md
+    beside it: new files, or ones a study wrote (crazy_safegil/files.py check_output_file). Call it
+    before the study runs. A .json path (what --out named before it was a folder) is refused."""
+    folder = Path(folder)
+    if folder.suffix.lower() == ".json":
+        raise UserError(f"--out is the results folder (results.json, results.md and the figures go inside it), "
+                        f"not a .json file: use --out {folder.parent / folder.stem}")
+    out = check_output_file(folder / "results.json", True, "--out", "study result")
     check_output_file(out.parent / (out.stem + ".md"), True, "--out", "study report")
     return out
 
