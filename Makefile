@@ -13,7 +13,7 @@ install: $(STAMP)
 $(STAMP): pyproject.toml tools/install_system_deps.sh tools/fetch_vl53l5cx.sh
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@$(BIN)/python -m pip install -q --upgrade pip
-	@$(BIN)/python -m pip install -q -e '.[test,ray]'
+	@$(BIN)/python -m pip install -q -e '.[test,ray,firmware]'
 	@sh tools/install_system_deps.sh
 	@PYTHON=$(BIN)/python sh tools/fetch_vl53l5cx.sh cache/vl53l5cx
 	@touch $(STAMP)

@@ -28,6 +28,7 @@ Conventions follow the firmware (shared/reference/crazyflie.md, `commander.py` f
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -98,6 +99,18 @@ class FirmwareConfig:
     noise: sensors.SensorNoise = field(default_factory=sensors.SensorNoise)
     # After a crash, put the drone back at the start this long later (s); None = stay crashed.
     auto_reset_s: float | None = None
+    # Firmware in the loop (fwloop.make_factory): called with the Firmware at each reboot, returns the
+    # fwloop.FirmwareLoop whose Kalman core, PID controller and rigid body replace the Python models.
+    loop_factory: Callable | None = None
+    # The decks on the drone (deck.bc* names); without bcFlow2 the firmware's Flow-deck log variables
+    # (range.zrange, motion.*) stay at 0, as crazyflie-firmware's with the deck absent.
+    decks: tuple[str, ...] = ("bcFlow2",)
+    # The battery's open-circuit voltage at power-on (V, 3.0 .. 4.2); None: full (4.2 V).
+    battery_v: float | None = None
+
+    @property
+    def flow_deck(self) -> bool:
+        return "bcFlow2" in self.decks
 
 
 class Firmware:
@@ -157,13 +170,16 @@ class Firmware:
                                        "targetVX", "targetVY", "targetVZ", "targetX", "targetY", "targetZ",
                                        "bodyVX", "bodyVY", "bodyX", "bodyY"), 0.0)
         self._estimator = sensors.FlowDeckEstimator(1, self._scaled_noise(), rng)
+        self.fil = self.config.loop_factory(self) if self.config.loop_factory is not None else None
+        if self.fil is not None:
+            self._estimator = self.fil.estimator
         self.estimate_values = self._estimator.estimate_one(self.state_values, 0.0)
         self._estimate_arr = None
         self._reset_est_tick = self.tick
         self._prev_state = list(self.state_values)
         self.imu = {"ax": 0.0, "ay": 0.0, "az": 1.0, "gx": 0.0, "gy": 0.0, "gz": 0.0}
         self.acc_world_g = (0.0, 0.0, 0.0)
-        self._battery = sensors.Battery(1, self.config.params)
+        self._battery = sensors.Battery(1, self.config.params, soc0=sensors.Battery.soc_at(self.config.battery_v))
         self.vbat_v = self._battery.vbat_one(0.0)
         self._tof_due = sensors.Schedule(frames.TOF_PERIOD_S, self.t_s)
         self.tof_mm = [round(frames.TOF_MAX_M * 1000)] * frames.TOF_ZONES
@@ -277,8 +293,11 @@ class Firmware:
         roll, pitch, yawrate = self._att_sp
         p = self.config.params
         if not self.crashed:
-            self.state_values = s = dynamics.step_one(self.state_values, roll, pitch, yawrate, self._thrust_f, p,
-                                                      TICK_S)
+            if self.fil is None:
+                self.state_values = s = dynamics.step_one(self.state_values, roll, pitch, yawrate, self._thrust_f,
+                                                          p, TICK_S)
+            else:
+                self.state_values = s = self.fil.physics(self.state_values, TICK_S)
             code = geometry.collision_one(s, self.scene, p.radius_m)
             # A floor contact is a collision only under power: a drop with the motors off lands.
             if code and not (code == geometry.FLOOR and self._thrust_f == 0.0):
@@ -358,6 +377,9 @@ class Firmware:
         """The 100 Hz position controller (position_controller_pid.c, modelled in control.py) on the
         estimate: x/y by position, velocity or attitude, z by height, vertical speed or thrust."""
         dt = CONTROL_DT_S
+        if self.fil is not None:
+            self._att_sp, self._thrust_f = self.fil.command(sp)
+            return
         e = self.estimate_values
         log = self.ctrl_log
         modes = sp.modes()
@@ -463,7 +485,7 @@ class Firmware:
         """A new ToF row, height reading and battery voltage (when the 15 Hz schedule says so)."""
         noise = self._scaled_noise()
         self.tof_mm = sensors.tof_row_one(self.state_values, self.scene, noise, self._rng)
-        self.zrange_mm = sensors.zrange_one(self.state_values, noise, self._rng)
+        self.zrange_mm = sensors.zrange_one(self.state_values, noise, self._rng) if self.config.flow_deck else 0
         self.vbat_v = self._battery.vbat_one(self._thrust_f)
 
     # ------------------------------------------------------------------ onboard apps
@@ -557,7 +579,9 @@ class Firmware:
         return (c * e[dynamics.VX] + s * e[dynamics.VY], -s * e[dynamics.VX] + c * e[dynamics.VY], e[dynamics.VZ])
 
     def flow_squal(self) -> int:
-        """motion.squal of the PMW3901: low on the floor or on its back, good in flight."""
+        """motion.squal of the PMW3901: low on the floor or on its back, good in flight; 0 without the deck."""
+        if not self.config.flow_deck:
+            return 0
         if self.crashed or self.state_values[dynamics.Z] < FLOW_MIN_HEIGHT_M:
             return 20
         return 90
