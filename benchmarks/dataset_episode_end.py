@@ -16,7 +16,8 @@ from crazy_safegil.dataset.store import DatasetWriter
 
 
 def frame(rng, k):
-    return {"time.firmware": k * 0.01, "observation.state": rng.normal(size=9), "observation.tof": rng.uniform(0, 4, 8),
+    return {"time.firmware": k * 0.01, "observation.state": rng.normal(size=9),
+            "observation.environment_state": rng.uniform(0, 4, 8),
             "action": rng.normal(size=2), "guidance.d": rng.normal(size=2), "guidance.dbar": 0.2,
             "guidance.value": 0.3, "command.applied": rng.normal(size=2), "command.z": 0.5, "loop.dt": 0.01,
             "flag.crashed": False, "flag.filter": False, "flag.link_lost": False}

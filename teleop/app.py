@@ -786,7 +786,8 @@ class TeleopApp:
         ep["values"].append(value)
         if self.writer is not None:
             self.writer.add_frame(**{
-                "time.firmware": (ts - ep["t0_ms"]) / 1000.0, "observation.state": state, "observation.tof": tof,
+                "time.firmware": (ts - ep["t0_ms"]) / 1000.0, "observation.state": state,
+                "observation.environment_state": tof,
                 "action": label, "guidance.d": rec.d, "guidance.dbar": float(rec.dbar), "guidance.value": value,
                 "command.applied": applied, "command.z": self.z_target, "loop.dt": now - ep["last_wall"],
                 "flag.crashed": crashed, "flag.filter": filtered, "flag.link_lost": self.link_lost})

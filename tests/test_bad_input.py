@@ -136,7 +136,7 @@ def test_a_five_gigabyte_file_is_not_read_to_be_refused(capsys, tmp_path, monkey
 def test_data_check_finds_nan_huge_actions_and_bad_fps(tmp_path):
     # Item 8: what `data check` said OK to before.
     cases = {}
-    for name, change in (("tof", ("observation.tof", np.nan)), ("d", ("guidance.d", np.nan)),
+    for name, change in (("tof", ("observation.environment_state", np.nan)), ("d", ("guidance.d", np.nan)),
                          ("action", ("action", 1e30))):
         root = tmp_path / name
         record(root, episodes=1, frames=5)
@@ -150,7 +150,7 @@ def test_data_check_finds_nan_huge_actions_and_bad_fps(tmp_path):
         arr = pa.array([[value] * k] * len(t), type=t.schema.field(col).type)
         pq.write_table(t.set_column(t.column_names.index(col), col, arr), path)
         cases[name] = validate(root)
-    assert any("non-finite values in observation.tof" in p for p in cases["tof"])
+    assert any("non-finite values in observation.environment_state" in p for p in cases["tof"])
     assert any("non-finite values in guidance.d" in p for p in cases["d"])
     assert any("action reaches 1e+30 deg" in p for p in cases["action"])
     root = tmp_path / "fps"

@@ -14,7 +14,8 @@ from crazy_safegil.dataset.store import DatasetError, DatasetWriter
 
 
 def frame(k, guided=True):
-    return {"time.firmware": k * 0.01, "observation.state": np.arange(9) + k, "observation.tof": np.full(8, 4.0),
+    return {"time.firmware": k * 0.01, "observation.state": np.arange(9) + k,
+            "observation.environment_state": np.full(8, 4.0),
             "action": [1.0, -2.0], "guidance.d": [0.5, 0.0] if guided else [0.0, 0.0],
             "guidance.dbar": 0.2 if guided else 0.0, "guidance.value": 0.3 if guided else math.nan,
             "command.applied": [1.5, -2.0], "command.z": 0.5, "loop.dt": 0.01,
@@ -193,7 +194,8 @@ def test_statistics_of_a_constant_column_at_any_magnitude():
         assert s["min"] == s["max"] == s["mean"] == x and s["std"] == 0.0 and s["count"].tolist() == [50]
         for key in ("q01", "q10", "q50", "q90", "q99"):
             assert s[key] == pytest.approx(x, abs=2e-10), (x, key)
-    frames = [{"time.firmware": i / 100, "observation.state": (0.1,) * 9, "observation.tof": (4.0,) * 8,
+    frames = [{"time.firmware": i / 100, "observation.state": (0.1,) * 9,
+               "observation.environment_state": (4.0,) * 8,
                "action": (1.0, 2.0)} for i in range(5)]
     ep_stats = store._episode_stats(store._frames_table(frames, 300, 12_000, 0))
     assert ep_stats["episode_index"]["q50"] == pytest.approx(300.0, abs=2e-10)
@@ -269,7 +271,7 @@ def test_an_older_recording_is_read_and_migrated(tmp_path):
     assert not store.column(t, "guidance.has_value").any() and (store.column(t, "guidance.value") == 0).all()
     assert summary(root)["late_frames"] > 0
     assert "safegil data migrate" in validate(root)[0]
-    assert store.migrate(root) and store.layout(root) == 2 and not store.migrate(root)
+    assert store.migrate(root) and store.layout(root) == store.LAYOUT and not store.migrate(root)
     assert not (root / "meta/tasks.jsonl").exists()
     assert np.array_equal(store.column(store.read_frames(root), "time.firmware"), fw)
     assert validate(root) == ["an interrupted episode awaits recovery in journal/ (the next writer, or "
@@ -302,3 +304,137 @@ def test_rerun_opens_the_dataset_with_its_own_lerobot_reader(tmp_path):
     assert reader.version == "v3" and reader.episodes() == [0, 1]
     rows = {c.entity_path: c.num_rows for c in reader.stream(1) if not c.is_static}
     assert rows["/time.firmware"] == 25 and rows["/observation.state"] == 25
+    assert rows["/observation.environment_state"] == 25
+    # rerun's reader skips bool (and int8/uint8/int64) features; the float32 0/1 flags it plots
+    assert all(rows.get(f"/{name}") == 25 for name in FLAGS), sorted(rows)
+
+
+# ---------------------------------------------------------------------- what LeRobot trains on, rerun plots
+LAYOUT_2 = __import__("pathlib").Path(__file__).parent / "data" / "layout-2"
+# Recorded by DatasetWriter at commit fbc29f2 (layout 2): two episodes of 6 frames, the ToF row as
+# observation.tof and bool flags (flag.filter True at frame 2, flag.crashed at episode 1's last
+# frame, guidance.has_value False from frame 4 on).
+ZONE_NAMES = [f"tof_d{i}_m" for i in range(8)]
+FLAGS = ("guidance.has_value", "flag.crashed", "flag.filter", "flag.link_lost")
+
+
+def test_the_tof_row_is_lerobots_environment_state_and_flags_are_float32(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "ds"
+    w = DatasetWriter(root)
+    w.begin_episode("w22", "scripted", 0, True, 0.3)
+    for k in range(10):
+        w.add_frame(**{**frame(k), "flag.crashed": k == 9, "flag.filter": np.bool_(k == 3)})
+    w.end_episode("crashed")
+    w.close()
+    feats = store.read_info(root)["features"]
+    assert "observation.tof" not in feats
+    assert {k: feats["observation.environment_state"][k] for k in ("dtype", "shape", "names")} == {
+        "dtype": "float32", "shape": [8], "names": ZONE_NAMES}
+    raw = pq.read_table(root / "data/chunk-000/file-000.parquet")
+    assert raw.schema.field("observation.environment_state").type == pa.list_(pa.float32(), 8)
+    for name in FLAGS:
+        assert feats[name]["dtype"] == "float32" and raw.schema.field(name).type == pa.float32(), name
+    assert raw.column("flag.crashed").to_pylist() == [0.0] * 9 + [1.0]
+    assert raw.column("flag.filter").to_pylist()[2:5] == [0.0, 1.0, 0.0]
+    assert raw.column("guidance.has_value").to_pylist() == [1.0] * 10
+
+
+def test_migrate_renames_the_tof_row_of_a_layout_2_recording(tmp_path, capsys):
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from crazy_safegil.cli import main
+    from crazy_safegil.dataset.check import validate
+
+    root = tmp_path / "old"
+    shutil.copytree(LAYOUT_2, root)
+    assert store.layout(root) == 2
+    assert "safegil data migrate" in validate(root)[0]
+    before = store.read_frames(root)                 # read as it is, in the current schema
+    assert store.column(before, "observation.environment_state").shape == (12, 8)
+    assert main(["data", "migrate", str(root)]) == 0
+    assert "migrated" in capsys.readouterr().out
+    assert store.layout(root) == store.LAYOUT and not store.migrate(root)
+    info = json.loads((root / "meta/info.json").read_text())
+    assert "observation.tof" not in info["features"]
+    assert info["features"]["observation.environment_state"]["names"] == ZONE_NAMES
+    assert all(info["features"][n]["dtype"] == "float32" for n in FLAGS)
+    assert list(json.loads((root / "meta/stats.json").read_text())).count("observation.environment_state") == 1
+    ep_cols = pq.read_schema(root / "meta/episodes/chunk-000/file-000.parquet").names
+    assert "stats/observation.environment_state/q99" in ep_cols and not any("observation.tof" in c for c in ep_cols)
+    raw = pq.read_table(root / "data/chunk-000/file-001.parquet")
+    assert "observation.tof" not in raw.column_names and raw.schema.field("flag.crashed").type == pa.float32()
+    assert raw.column("flag.crashed").to_pylist() == [0.0] * 5 + [1.0]
+    assert json.loads((root / "meta/safegil.json").read_text())["layout"] == store.LAYOUT
+    assert store.read_frames(root).equals(before)
+    assert validate(root) == []
+
+
+def test_an_interrupted_migration_leaves_a_readable_dataset_that_migrates_again(tmp_path, monkeypatch):
+    import shutil
+
+    from crazy_safegil.dataset.check import validate
+
+    root = tmp_path / "old"
+    shutil.copytree(LAYOUT_2, root)
+    before = store.read_frames(root)
+    real = store._atomic_write_json
+
+    def full_disk_at_info(path, obj):
+        if path.name == "info.json":
+            raise OSError(28, "No space left on device")
+        real(path, obj)
+
+    monkeypatch.setattr(store, "_atomic_write_json", full_disk_at_info)
+    with pytest.raises(OSError):
+        store.migrate(root)
+    monkeypatch.undo()
+    assert store.layout(root) == 2 and not list(root.rglob("*.tmp*"))     # no half-written file
+    assert store.read_frames(root).equals(before)
+    assert store.migrate(root) and validate(root) == [] and store.read_frames(root).equals(before)
+
+
+def add_feature_as_lerobot_does(root, name="observation.tof_copy"):
+    """What lerobot.datasets.dataset_tools.add_features leaves: the column in every data file, its
+    info.json entry, its stats.json entry and its stats/* columns in the episode table."""
+    import pyarrow.parquet as pq
+
+    from crazy_safegil.dataset import schema, stats
+
+    for path in sorted(root.glob("data/*/*.parquet")):
+        t = pq.read_table(path)
+        pq.write_table(t.append_column(name, t.column("observation.environment_state")), path)
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"][name] = {"dtype": "float32", "shape": [8], "names": None}
+    (root / "meta/info.json").write_text(json.dumps(info))
+    total = stats.feature_stats(store.column(store.read_frames(root), "observation.environment_state"))
+    st = json.loads((root / "meta/stats.json").read_text())
+    st[name] = {k: v.tolist() for k, v in total.items()}
+    (root / "meta/stats.json").write_text(json.dumps(st))
+    path = root / "meta/episodes/chunk-000/file-000.parquet"
+    t = pq.read_table(path)
+    for key in schema.STAT_KEYS:
+        t = t.append_column(f"stats/{name}/{key}", t.column(f"stats/observation.environment_state/{key}"))
+    pq.write_table(t, path)
+
+
+def test_check_reports_a_feature_another_tool_added_and_passes(tmp_path, capsys):
+    from crazy_safegil.cli import main
+    from crazy_safegil.dataset import check
+
+    root = tmp_path / "ds"
+    record(root, episodes=2, frames=20)
+    add_feature_as_lerobot_does(root)
+    assert check.validate(root) == []
+    assert check.extra_features(root) == ["extra feature 'observation.tof_copy' (added by another tool), not checked"]
+    assert main(["data", "check", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "extra feature 'observation.tof_copy' (added by another tool), not checked" in out
+    assert out.rstrip().endswith(": OK")
+    with pytest.raises(DatasetError, match="extra feature 'observation.tof_copy'.*another --out"):
+        DatasetWriter(root, append=True)          # new episodes would lack the column

@@ -2,8 +2,8 @@
 
 `record_scripted` (also used by the export tests) records demonstrations the way the teleop app
 does, with the scripted pilot flying drones of the batched simulator: observation.state is the
-flow-deck estimate (deg, pitch in the user sense), observation.tof the ToF row in m (15 Hz, held),
-action the pilot's roll/pitch.
+flow-deck estimate (deg, pitch in the user sense), observation.environment_state the ToF row in m
+(15 Hz, held), action the pilot's roll/pitch.
 """
 from __future__ import annotations
 
@@ -45,7 +45,8 @@ def record_scripted(root, scene_name="w11", episodes=4, seed=0, max_time_s=16.0)
         for i in np.nonzero(~done)[0]:
             st = est[i].copy()
             st[6:9] /= DEG
-            frames[i].append({"time.firmware": k * 0.01, "observation.state": st, "observation.tof": tof[i] / 1000.0,
+            frames[i].append({"time.firmware": k * 0.01, "observation.state": st,
+                              "observation.environment_state": tof[i] / 1000.0,
                               "action": cmd[i], "command.applied": cmd[i], "command.z": scene.flight_height_m,
                               "loop.dt": 0.01, "guidance.d": [0.0, 0.0], "guidance.dbar": 0.0,
                               "flag.crashed": False, "flag.filter": False, "flag.link_lost": False})

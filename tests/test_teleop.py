@@ -53,7 +53,12 @@ def test_scripted_flights_make_a_valid_dataset(sim_link, tmp_path):
     info = store.read_info(out)
     assert info["total_episodes"] == 2 and info["fps"] == 100
     t = store.read_frames(out)
-    assert store.column(t, "observation.state").shape[1] == 9 and store.column(t, "observation.tof").shape[1] == 8
+    assert store.column(t, "observation.state").shape[1] == 9
+    assert store.column(t, "observation.environment_state").shape[1] == 8
+    # the ToF row where LeRobot's policies take non-image sensing, its zones named with their unit
+    assert "observation.tof" not in info["features"]
+    assert info["features"]["observation.environment_state"]["names"] == [f"tof_d{i}_m" for i in range(8)]
+    assert (store.column(t, "observation.environment_state") < 4.0).any()     # the row, not a default
     assert not store.column(t, "guidance.has_value").any()              # no guidance: V unknown
     assert (store.column(t, "guidance.value") == 0).all()
     assert (store.column(t, "guidance.d") == 0).all()

@@ -3,7 +3,9 @@
 `validate` checks what LeRobot 0.7 relies on when it loads, edits or merges a v3.0 dataset
 (info.json keys, meta/tasks.parquet, the episode table's file pointers and per-episode
 statistics, stats.json with quantiles, contiguous indices, timestamp = frame_index / fps, no
-data file that no episode owns), then the flight invariants of this project.
+data file that no episode owns), then the flight invariants of this project. A feature that
+another tool added (LeRobot's add_features, say) is reported by `extra_features`, not checked
+and not a problem.
 """
 from __future__ import annotations
 
@@ -48,6 +50,7 @@ def summary(root: str | Path) -> dict:
         "late_frames": int((np.diff(fw)[same_ep] > LATE_FRAME_S).sum()) if len(fw) else 0,
         "max_clock_drift_ms": float(np.nanmax(np.abs(fw - ts)) * 1000) if len(fw) else 0.0,
         "layout": store.layout(root),
+        "extra_features": sorted(set(info.get("features", {})) - set(schema.FEATURE_BY_NAME)),
     }
     for e in eps:
         out["outcomes"][e["outcome"] or "?"] = out["outcomes"].get(e["outcome"] or "?", 0) + 1
@@ -67,8 +70,11 @@ def validate(root: str | Path) -> list[str]:
         tasks = store.read_tasks(root)
     except store.DatasetError as exc:
         return [str(exc)]
-    if store.layout(root) == 1:
-        return [f"{root} is an older crazy_safegil recording that LeRobot cannot load; "
+    found = store.layout(root)
+    if found in (1, 2):
+        why = ("that LeRobot cannot load" if found == 1 else
+               f"(the ToF row as {schema.OLD_TOF}, which LeRobot's policies do not take as an input)")
+        return [f"{root} is an older crazy_safegil recording {why}; "
                 f"`safegil data migrate {root}` upgrades it in place"]
     problems = _check_info(info, eps)
     problems += _check_tasks(root, tasks, info)
@@ -104,6 +110,18 @@ def validate(root: str | Path) -> list[str]:
         problems.append("an interrupted episode awaits recovery in journal/ (the next writer, or "
                         "`safegil data check --recover`, turns it into an episode marked interrupted)")
     return problems
+
+
+def extra_features(root: str | Path) -> list[str]:
+    """One line per feature of meta/info.json that is not a flight recording column: one another
+    tool added (LeRobot's add_features). Not a problem: LeRobot loads, edits and trains on it."""
+    try:
+        feats = store.read_info(root).get("features")
+    except store.DatasetError:
+        return []                       # validate reports it
+    feats = feats if isinstance(feats, dict) else {}
+    return [f"extra feature {name!r} (added by another tool), not checked"
+            for name in sorted(set(feats) - set(schema.FEATURE_BY_NAME))]
 
 
 def gap_report(root: str | Path) -> list[str]:
@@ -142,8 +160,6 @@ def _check_info(info: dict, eps: list[dict]) -> list[str]:
         elif (have.get("dtype"), list(have.get("shape", []))) != (want["dtype"], want["shape"]):
             out.append(f"meta/info.json: feature {name!r} is {have.get('dtype')} {have.get('shape')}, "
                        f"expected {want['dtype']} {want['shape']}")
-    for name in sorted(set(feats) - set(expected)):
-        out.append(f"meta/info.json: feature {name!r} is not a flight recording column")
     if info.get("total_episodes") != len(eps):
         out.append(f"meta/info.json says {info.get('total_episodes')} episodes, the episode table has {len(eps)}")
     if info.get("total_frames") != sum(e["length"] for e in eps):
@@ -250,6 +266,8 @@ def _check_frames(t, e: dict, num_tasks: int, d_scale: float | None) -> list[str
     for f in schema.FEATURES:
         if f.dtype == "float32" and not np.isfinite(store.column(t, f.name)).all():
             out.append(f"non-finite values in {f.name} (LeRobot's merge turns NaN into nulls)")
+        elif f.name in schema.FLAGS and not np.isin(store.column(t, f.name), (0.0, 1.0)).all():
+            out.append(f"{f.name} holds values other than 0 and 1")
     for name in ("action", "command.applied"):
         worst = float(np.nanmax(np.abs(store.column(t, name)), initial=0.0))
         if worst > MAX_ANGLE_DEG:

@@ -45,14 +45,16 @@ def run_info(args) -> int:
     print(f"  mean V: guided {fmt(s['mean_value_guided_m'])}, unguided {fmt(s['mean_value_unguided_m'])}")
     print(f"  drone clock: {s['late_frames']} missed telemetry samples, at most "
           f"{s['max_clock_drift_ms']:.1f} ms from timestamp = frame_index / fps")
-    if s["layout"] == 1:
-        print(f"  older layout: `safegil data migrate {args.dir}` makes it readable by LeRobot")
+    if s["extra_features"]:
+        print(f"  extra features (added by another tool): {', '.join(s['extra_features'])}")
+    if s["layout"] in (1, 2):
+        print(f"  older layout: `safegil data migrate {args.dir}` makes it one LeRobot loads and trains on")
     return 0
 
 
 def run_check(args) -> int:
     from crazy_safegil.dataset import store
-    from crazy_safegil.dataset.check import gap_report, validate
+    from crazy_safegil.dataset.check import extra_features, gap_report, validate
 
     if args.recover:
         migrated = store.is_dataset(args.dir) and store.migrate(args.dir)
@@ -66,6 +68,8 @@ def run_check(args) -> int:
     if store.is_dataset(args.dir):
         for g in gap_report(args.dir):
             print(f"telemetry gaps: {g}")
+        for note in extra_features(args.dir):
+            print(note)
     print(f"{args.dir}: {'OK' if not problems else f'{len(problems)} problem(s)'}")
     return 0 if not problems else 1
 
@@ -74,7 +78,8 @@ def run_migrate(args) -> int:
     from crazy_safegil.dataset import store
 
     if store.migrate(args.dir):
-        print(f"{args.dir}: migrated to the LeRobot v3.0 layout")
+        print(f"{args.dir}: migrated to the current layout (LeRobot v3.0, the ToF row as "
+              f"observation.environment_state, flags float32 0/1)")
     else:
         print(f"{args.dir}: already in the current layout")
     return 0

@@ -13,7 +13,8 @@ the ToF memory seen_m, seen_ux, seen_uy: the nearest obstacle the row has seen i
 4 s, its distance (m) and the world-frame unit vector towards the hits around it, the obstacle it
 lies on (crazy_safegil.dataset.tofmemory).
 Layout and sign conventions: crazy_safegil.course.frames. They reach a policy two ways:
-- from a dataset: `observation.state` (user-sense pitch) and `observation.tof` (m), the memory
+- from a dataset: `observation.state` (user-sense pitch) and `observation.environment_state` (the
+  ToF row, m), the memory
   replayed over each episode from its first frame: raw_from_dataset;
 - on board: the `stateEstimate` log (pitch nose up positive) and `tofrow` (mm), the memory kept
   by the app from step to step: raw_from_log, mirrored by policy_features() of the generated C.
@@ -109,7 +110,8 @@ def source_index(features) -> list[int]:
 
 
 def raw_from_dataset(state: np.ndarray, tof_m: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:
-    """Dataset columns (observation.state [N,9] user sense, observation.tof [N,8] m) -> sources [N,20].
+    """Dataset columns (observation.state [N,9] user sense, observation.environment_state [N,8] m) -> sources
+    [N,20].
     episode [N]: the frames' episode ids (each episode in frame order; None: one episode), over
     which the ToF memory is replayed from each episode's first frame."""
     s = np.asarray(state, np.float32).reshape(-1, STATE_DIM)
@@ -138,7 +140,7 @@ def raw_from_log(state_log: np.ndarray, tof_mm: np.ndarray, memory: tofmemory.To
 
 def record_from_log(values: dict) -> tuple[list[float], list[float]]:
     """One telemetry sample (log variable name -> value: stateEstimate.*, tofrow.d*) -> the dataset's
-    (observation.state with user-sense pitch, observation.tof in m)."""
+    (observation.state with user-sense pitch, observation.environment_state in m)."""
     state = [values[v] for v in frames.STATE_LOG_VARS]
     state[_PITCH] = frames.user_pitch(state[_PITCH])
     return state, [values[v] / 1000.0 for v in frames.TOF_LOG_VARS]

@@ -10,6 +10,11 @@ DataLoader cannot batch, so an unknown guidance value is 0 with guidance.has_val
 `timestamp` is what LeRobot assumes it is, frame_index / fps (LeRobot's own recorder
 writes it so, and its delta_timestamps select rows by it); the drone's clock is kept
 beside it in `time.firmware`. docs/dataset.md says why.
+
+The ToF row is `observation.environment_state`: the one non-image observation besides
+`observation.state` that LeRobot's policies (ACT, diffusion) take as an input. The flags are
+float32 0/1, not bool: rerun's LeRobot reader plots only float32/float64 scalars (it skips
+bool, int8, uint8 and int64 columns).
 """
 from __future__ import annotations
 
@@ -19,12 +24,17 @@ import pyarrow as pa
 
 from crazy_safegil.dataset import observation
 
-CODEBASE_VERSION = "v3.0"
+CODEBASE_VERSION = "v3.0"      # LeRobot's dataset format; ours is store.LAYOUT
 ROBOT_TYPE = "crazyflie2.1+flow2+vl53l5cx-row"
 FPS = 100
 
 STATE_NAMES = list(observation.STATE_NAMES)
 TOF_NAMES = list(observation.TOF_NAMES)
+TOF = "observation.environment_state"
+TOF_ZONE_NAMES = [f"tof_{n}_m" for n in TOF_NAMES]     # info.json names of its zones, unit in the name
+# Before layout 3 (store.LAYOUT): the ToF row's column, and the flags stored as bool.
+OLD_TOF = "observation.tof"
+FLAGS = ("guidance.has_value", "flag.crashed", "flag.filter", "flag.link_lost")
 ROLL_PITCH = list(observation.OUTPUTS)
 
 # LeRobot adds these five to every dataset with exactly these entries (lerobot.utils.constants
@@ -41,14 +51,14 @@ STAT_KEYS = ("min", "max", "mean", "std", "count", *QUANTILE_KEYS)
 @dataclass(frozen=True)
 class Feature:
     name: str
-    dtype: str                 # LeRobot dtype name: float32, int64, bool
+    dtype: str                 # LeRobot dtype name: float32, int64
     shape: tuple[int, ...]
     names: list[str] | None
     unit: str
     doc: str
 
     def arrow_type(self) -> pa.DataType:
-        base = {"float32": pa.float32(), "int64": pa.int64(), "bool": pa.bool_()}[self.dtype]
+        base = {"float32": pa.float32(), "int64": pa.int64()}[self.dtype]
         return pa.list_(base, self.shape[0]) if self.shape != (1,) else base
 
 
@@ -62,21 +72,23 @@ FEATURES: tuple[Feature, ...] = (
             "the drone's clock (firmware log timestamp) since the episode's first frame"),
     Feature("observation.state", "float32", (len(STATE_NAMES),), STATE_NAMES, "m, m/s, deg",
             "flow-deck state estimate; pitch in the cflib user sense (positive = forward)"),
-    Feature("observation.tof", "float32", (len(TOF_NAMES),), TOF_NAMES, "m",
+    Feature(TOF, "float32", (len(TOF_NAMES),), TOF_ZONE_NAMES, "m",
             f"{len(TOF_NAMES)}-zone ToF row, d0 leftmost; {observation.TOF_MAX_M:.1f} = nothing"),
     Feature("action", "float32", (2,), ROLL_PITCH, "deg", "the pilot's roll and pitch: the BC label"),
     Feature("guidance.d", "float32", (2,), ROLL_PITCH, "deg", "injected roll and pitch disturbance"),
     Feature("guidance.dbar", "float32", (1,), None, "", "disturbance level of this step, in [0, dmax]"),
     Feature("guidance.value", "float32", (1,), None, "m",
             "guidance value V(x; dbar); 0 when guidance.has_value is False"),
-    Feature("guidance.has_value", "bool", (1,), None, "",
-            "guidance.value holds V (False when no guidance model was loaded)"),
+    Feature("guidance.has_value", "float32", (1,), ["has_value_1_else_0"], "0/1",
+            "1: guidance.value holds V; 0: it does not (no guidance model was loaded)"),
     Feature("command.applied", "float32", (2,), ROLL_PITCH, "deg", "roll and pitch sent to the drone"),
     Feature("command.z", "float32", (1,), None, "m", "height setpoint sent"),
     Feature("loop.dt", "float32", (1,), None, "s", "wall-clock time since the previous frame (loop timing)"),
-    Feature("flag.crashed", "bool", (1,), None, "", "the drone reported a crash"),
-    Feature("flag.filter", "bool", (1,), None, "", "the last-resort safety filter was engaged"),
-    Feature("flag.link_lost", "bool", (1,), None, "", "no telemetry within the link timeout"),
+    Feature("flag.crashed", "float32", (1,), ["crashed_1_else_0"], "0/1", "1: the drone reported a crash"),
+    Feature("flag.filter", "float32", (1,), ["filter_1_else_0"], "0/1",
+            "1: the last-resort safety filter was engaged"),
+    Feature("flag.link_lost", "float32", (1,), ["link_lost_1_else_0"], "0/1",
+            "1: no telemetry within the link timeout"),
 )
 FEATURE_BY_NAME = {f.name: f for f in FEATURES}
 FRAME_SCHEMA = pa.schema([pa.field(f.name, f.arrow_type()) for f in FEATURES])

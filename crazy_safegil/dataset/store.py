@@ -22,8 +22,10 @@ written back as it was, so the dataset stays the one before the episode and the 
 episode's frames for recovery (a commit whose undo failed too is not recovered a second time).
 Every file is written without following a link (crazy_safegil/files.py).
 
-Older recordings (crazy_safegil 0.1 before this layout: meta/tasks.jsonl, the firmware clock
-in `timestamp`, no per-episode statistics) are read as they are and upgraded by `migrate()`.
+Older recordings are read as they are and upgraded by `migrate()`: layout 1 (crazy_safegil 0.1
+before this layout: meta/tasks.jsonl, the firmware clock in `timestamp`, no per-episode
+statistics) and layout 2 (the ToF row as `observation.tof`, which LeRobot's policies do not take
+as an input, and bool flags, which rerun's LeRobot reader skips; schema.py).
 """
 from __future__ import annotations
 
@@ -49,7 +51,8 @@ EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.par
 TASKS_PATH = "meta/tasks.parquet"
 SIDECAR_PATH = "meta/safegil.json"
 LEGACY_TASKS_PATH = "meta/tasks.jsonl"
-LAYOUT = 2                      # meta/safegil.json "layout"; 1 = the pre-v3.0-compliant recordings
+LAYOUT = 3                      # meta/safegil.json "layout"; 1 = the pre-v3.0-compliant recordings,
+                                # 2 = observation.tof and bool flags (schema.OLD_TOF, schema.FLAGS)
 CHUNKS_SIZE = 1000              # files per chunk folder (LeRobot's default)
 EPISODES_PER_META_FILE = 1000   # rows per episode-table file: bounds the rewrite at each episode end
 DEFAULT_TASK = "fly the course to the goal"
@@ -121,12 +124,16 @@ class DatasetWriter:
                 _recover_locked(self.root)
                 self._store = _Store.load(self.root)
                 if self._store.episodes:
-                    from crazy_safegil.dataset.check import validate
+                    from crazy_safegil.dataset.check import extra_features, validate
 
                     problems = validate(self.root)
                     if problems:
                         raise DatasetError(f"{self.root} fails its check ({problems[0]}); nothing was added. "
                                            f"See `safegil data check {self.root}`, or record into another --out")
+                    extra = extra_features(self.root)
+                    if extra:        # new episodes would lack that column, and info.json would lose it
+                        raise DatasetError(f"{self.root} holds an {extra[0].split(' (')[0]} that another tool "
+                                           f"added; nothing was added: record into another --out")
             else:
                 if (self.root / "journal").is_dir():
                     _recover_locked(self.root, provenance)
@@ -175,8 +182,8 @@ class DatasetWriter:
     def add_frame(self, **values) -> None:
         """One step. Keys are the feature names without the bookkeeping columns (timestamp,
         frame_index, episode_index, index, task_index): time.firmware, observation.state,
-        observation.tof, action, guidance.*, command.*, loop.dt, flag.*. A missing float
-        feature is recorded as NaN, a missing flag as False."""
+        observation.environment_state (the ToF row), action, guidance.*, command.*, loop.dt, flag.*
+        (bool or 0/1). A missing float feature is recorded as NaN, a missing flag as 0."""
         if self._episode_meta is None:
             raise RuntimeError("begin_episode() first")
         frame = {k: _jsonable(v) for k, v in values.items()}
@@ -263,8 +270,8 @@ def _jsonable(v):
 
 
 def _default(f: schema.Feature):
-    if f.dtype == "bool":
-        return False
+    if f.name in schema.FLAGS:
+        return 0.0
     if f.dtype == "int64":
         return 0
     return [math.nan] * f.shape[0] if f.shape != (1,) else math.nan
@@ -301,16 +308,19 @@ def _frames_table(frames: list[dict], episode_index: int, start: int, task_index
         pause()
         default = _default(f)
         a = fixed[f.name] if f.name in fixed else _column([fr.get(f.name, default) for fr in frames])
-        a = a.astype({"float32": np.float32, "int64": np.int64, "bool": np.bool_}[f.dtype]).reshape(n, -1)
+        a = a.astype({"float32": np.float32, "int64": np.int64}[f.dtype]).reshape(n, -1)
         flat = pa.array(a.reshape(-1))
         cols[f.name] = flat if f.shape == (1,) else pa.FixedSizeListArray.from_arrays(flat, f.shape[0])
     return pa.Table.from_pydict(cols, schema=schema.FRAME_SCHEMA)
 
 
 def _upgrade_frame(frame: dict) -> dict:
-    """A journal line of an older writer: its `timestamp` was the firmware clock."""
+    """A journal line of an older writer: its `timestamp` was the firmware clock (layout 1), its
+    ToF row `observation.tof` (layouts 1 and 2)."""
     if "time.firmware" not in frame and "timestamp" in frame:
         frame = {**frame, "time.firmware": frame["timestamp"]}
+    if schema.OLD_TOF in frame and schema.TOF not in frame:
+        frame = {**frame, schema.TOF: frame[schema.OLD_TOF]}
     return frame
 
 
@@ -551,12 +561,12 @@ def _journal_meta(meta, where: str) -> dict:
 
 def _journal_frame(frame: dict, where: str) -> dict:
     for key, v in frame.items():
-        f = _RECORDED.get("time.firmware" if key == "timestamp" else key)
+        f = _RECORDED.get({"timestamp": "time.firmware", schema.OLD_TOF: schema.TOF}.get(key, key))
         if f is None:
             continue                                   # not a column: never read
         values = v if isinstance(v, list) else [v]
         ok = len(values) == f.shape[0] and (isinstance(v, list) or f.shape == (1,))
-        ok = ok and all(isinstance(x, (int, float)) and (f.dtype == "bool" or not isinstance(x, bool))
+        ok = ok and all(isinstance(x, (int, float)) and (f.name in schema.FLAGS or not isinstance(x, bool))
                         for x in values)
         if not ok:
             shape = "a number" if f.shape == (1,) else f"a list of {f.shape[0]} numbers"
@@ -597,29 +607,39 @@ def _committed(episodes: list[dict], meta: dict) -> bool:
 
 
 def layout(root: str | Path) -> int:
-    """2: written by this code; 1: an older crazy_safegil recording (`migrate` upgrades it);
-    0: a LeRobot v3.0 dataset without our sidecar (e.g. one LeRobot edited or merged)."""
+    """LAYOUT (3): written by this code; 1 and 2: an older crazy_safegil recording (`migrate`
+    upgrades it; 2 also when LeRobot edited or merged it); 0: a LeRobot v3.0 dataset without our
+    sidecar (e.g. one LeRobot edited or merged)."""
     root = Path(root)
+    info = read_info(root)
     # info.json is written last, by the old writer with its "writer" key, by `migrate` without.
-    if str(read_info(root).get("writer", "")).startswith("crazy_safegil"):
+    if str(info.get("writer", "")).startswith("crazy_safegil"):
         return 1
+    feats = info.get("features") if isinstance(info.get("features"), dict) else {}
+    if schema.OLD_TOF in feats or any(isinstance(feats.get(n), dict) and feats[n].get("dtype") == "bool"
+                                      for n in schema.FLAGS):
+        return 2
     return LAYOUT if (root / SIDECAR_PATH).is_file() else 0
 
 
 def migrate(root: str | Path) -> bool:
     """Upgrade an older crazy_safegil recording in place to the current layout; False if there
-    was nothing to do. Each file is replaced atomically and info.json goes last, so an
-    interrupted migration leaves a dataset that reads correctly and migrates again. Refused
-    while another process writes the folder."""
+    was nothing to do. Each file is replaced atomically (never half-written) and info.json, what
+    says which layout the folder is in, goes last, so an interrupted migration leaves a dataset
+    that this code reads and that migrates again. Refused while another process writes the folder."""
     root = Path(root)
-    if layout(root) != 1:
+    if layout(root) not in (1, 2):
         return False
     with FolderLock(root):
         return _migrate_locked(root)
 
 
 def _migrate_locked(root: Path) -> bool:
-    if layout(root) != 1:
+    found = layout(root)
+    if found == 2:
+        _migrate_2_locked(root)
+        return True
+    if found != 1:
         return False
     info = read_info(root)
     old = read_episodes(root)
@@ -650,6 +670,62 @@ def _migrate_locked(root: Path) -> bool:
     for path in stale + [root / LEGACY_TASKS_PATH]:
         path.unlink(missing_ok=True)
     return True
+
+
+def _migrate_2_locked(root: Path) -> None:
+    """Layout 2 -> 3: observation.tof becomes observation.environment_state (its column, its
+    stats/* columns, its stats.json and info.json entries) and the bool flags float32 0/1. Every
+    other column and feature (one another tool added) is kept as it is. A file already converted
+    (a migration interrupted before info.json) is left alone."""
+    for path in sorted((root / "data").glob("chunk-*/file-*.parquet")):
+        t = _read_parquet(path)
+        new = _frames_to_layout_3(t)
+        if new is not t:
+            _atomic_write_table(path, new)
+    old_stats, new_stats = f"stats/{schema.OLD_TOF}/", f"stats/{schema.TOF}/"
+    for path in episode_files(root):
+        t = _read_parquet(path)
+        names = [new_stats + n[len(old_stats):] if n.startswith(old_stats) else n for n in t.column_names]
+        if names != t.column_names:
+            _atomic_write_table(path, t.rename_columns(names))
+    stats_path = root / "meta" / "stats.json"
+    if stats_path.is_file():
+        totals = _load_meta_json(stats_path)
+        if schema.OLD_TOF in totals:
+            _atomic_write_json(stats_path, {schema.TOF if k == schema.OLD_TOF else k: v for k, v in totals.items()})
+    side = root / SIDECAR_PATH
+    if side.is_file():
+        _atomic_write_json(side, {**_load_meta_json(side), "layout": LAYOUT})
+    info = read_info(root)
+    ours = schema.features_json()
+    feats = {}
+    for name, entry in info["features"].items():
+        name = schema.TOF if name == schema.OLD_TOF else name
+        feats[name] = ours[name] if name == schema.TOF or name in schema.FLAGS else entry
+    _atomic_write_json(root / "meta" / "info.json", {**info, "features": feats})
+
+
+def _frames_to_layout_3(t: pa.Table) -> pa.Table:
+    """A data file's table with the ToF row renamed and the flags float32 (`t` itself if it has
+    neither to change). The Hugging Face schema metadata of a file LeRobot wrote names the old
+    columns: it is dropped (LeRobot takes the features from info.json)."""
+    out = t
+    if schema.OLD_TOF in out.column_names and schema.TOF not in out.column_names:
+        out = out.rename_columns([schema.TOF if n == schema.OLD_TOF else n for n in out.column_names])
+    for name in schema.FLAGS:
+        if name in out.column_names and pa.types.is_boolean(out.schema.field(name).type):
+            out = out.set_column(out.schema.get_field_index(name), name, out.column(name).cast(pa.float32()))
+    if out is t:
+        return t
+    meta = {k: v for k, v in (out.schema.metadata or {}).items() if k != b"huggingface"}
+    return out.replace_schema_metadata(meta or None)
+
+
+def _load_meta_json(path: Path):
+    try:
+        return validate.load_json(path)
+    except UserError as exc:
+        raise DatasetError(f"{exc}; the dataset is damaged") from None
 
 
 # ---------------------------------------------------------------------- reading
@@ -746,7 +822,8 @@ def read_frames(root: str | Path, episodes: list[dict] | None = None) -> pa.Tabl
             raise DatasetError(f"{root}: episode {first} has no data file {path.relative_to(root)}")
         t = _read_parquet(path)
         missing = [n for n in schema.FRAME_SCHEMA.names if n not in t.column_names
-                   and n not in ("time.firmware", "guidance.has_value")]
+                   and n not in ("time.firmware", "guidance.has_value")
+                   and not (n == schema.TOF and schema.OLD_TOF in t.column_names)]
         if missing:
             raise DatasetError(f"{path} lacks the column {missing[0]!r}: not a crazy_safegil flight recording")
         t = upgrade_frames(t)
@@ -761,8 +838,11 @@ def read_frames(root: str | Path, episodes: list[dict] | None = None) -> pa.Tabl
 
 def upgrade_frames(t: pa.Table) -> pa.Table:
     """A frame table in the current schema. Files of older recordings kept the firmware clock in
-    `timestamp` (it moves to `time.firmware`; `timestamp` becomes frame_index / fps) and NaN for
-    an unknown guidance value (it becomes 0 with guidance.has_value False)."""
+    `timestamp` (it moves to `time.firmware`; `timestamp` becomes frame_index / fps), NaN for
+    an unknown guidance value (it becomes 0 with guidance.has_value 0), the ToF row as
+    observation.tof and bool flags (layout 2: renamed and cast to float32 0/1)."""
+    if schema.OLD_TOF in t.column_names and schema.TOF not in t.column_names:
+        t = t.rename_columns([schema.TOF if n == schema.OLD_TOF else n for n in t.column_names])
     if "time.firmware" not in t.column_names:
         t = t.append_column("time.firmware", t.column("timestamp").cast(pa.float32()))
         nominal = t.column("frame_index").to_numpy().astype(np.float64) / schema.FPS
@@ -790,5 +870,5 @@ def column(table: pa.Table, name: str) -> np.ndarray:
 
 
 def known_value(table: pa.Table) -> np.ndarray:
-    """guidance.value [N] with NaN where it is unknown (guidance.has_value False), for numpy use."""
-    return np.where(column(table, "guidance.has_value"), column(table, "guidance.value"), np.nan)
+    """guidance.value [N] with NaN where it is unknown (guidance.has_value 0), for numpy use."""
+    return np.where(column(table, "guidance.has_value") != 0, column(table, "guidance.value"), np.nan)

@@ -138,7 +138,7 @@ def load_demonstrations(dirs, include_crashed: bool = False, max_episodes: int |
             continue
         table = store.read_frames(d, keep)
         state = store.column(table, "observation.state")
-        tof = store.column(table, "observation.tof")
+        tof = store.column(table, "observation.environment_state")
         act = store.column(table, "action").astype(np.float32)
         worst = float(np.abs(np.where(np.isfinite(act), act, 0.0)).max(initial=0.0))
         if worst > MAX_TILT_DEG:
