@@ -9,6 +9,8 @@ drone that has not crashed is in the goal box after any substep.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from crazy_safegil.course.frames import TOF_PERIOD_S
@@ -19,6 +21,7 @@ from . import dynamics
 from .control import HeightHoldGains, height_hold
 from .dynamics import VZ, DroneParams, Z
 from .errors import SimError
+from .fwloop import FIRMWARE_ENV
 from .sensors import FlowDeckEstimator, Schedule, SensorNoise, tof_row_mm, zrange_mm
 
 CONTROL_DT_S = 0.01
@@ -50,6 +53,10 @@ class BatchSim:
                  seed: int = 0, physics_dt_s: float = 0.002, copies: int = 1):
         if int(n) < 1:
             raise SimError(f"BatchSim needs n >= 1 drones, got {n}")
+        if os.environ.get(FIRMWARE_ENV):
+            # Fail loudly rather than evaluate the Python models while firmware in the loop is asked for.
+            raise SimError(f"the batched evaluator has no firmware in the loop; unset {FIRMWARE_ENV} here, or fly "
+                           "the drones one by one over sim:// (firmware=CHECKOUT), see docs/simulator.md")
         if int(copies) < 1 or int(n) % int(copies):
             raise SimError(f"BatchSim: copies {copies} must be >= 1 and divide n = {n}")
         sub = CONTROL_DT_S / physics_dt_s

@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--auto-reset", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=None,
                    metavar="S",
                    help="put the drone back at the start S seconds after a crash")
+    p.add_argument("--firmware", default=None, metavar="CHECKOUT",
+                   help="firmware in the loop: fly crazyflie-firmware's own PID controller, power distribution and "
+                        "Kalman filter, built from this checkout (default: $CRAZY_SAFEGIL_FIRMWARE, else the "
+                        "embedded Python models)")
     p.add_argument("--duration", type=validate.arg_float(0.0, 1e6, lo_open=True, unit="s"), default=None, metavar="S",
                    help="stop after S seconds")
     p.add_argument("-v", "--verbose", action="store_true", help="log the server's start and each client")
@@ -33,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_sim(args) -> int:
     from crazy_safegil.course.scene import load_scene
+    from crazy_safegil.sim import fwloop
     from crazy_safegil.sim.drone import SimulatedCrazyflie
     from crazy_safegil.sim.errors import SimError
     from crazy_safegil.sim.udp import UdpServer
@@ -41,6 +46,7 @@ def run_sim(args) -> int:
     scene = load_scene(args.scene)
     drone = SimulatedCrazyflie(scene, args.seed, noise_scale=args.noise)
     drone.fw.config.auto_reset_s = args.auto_reset
+    firmware_loop = fwloop.install(drone.fw, args.firmware)
     try:
         server = UdpServer(drone, args.host, args.udp)
     except OSError as exc:
@@ -48,7 +54,8 @@ def run_sim(args) -> int:
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     with server:
-        print(f"simulated Crazyflie ({scene.name}) on {server.uri} - Ctrl-C to stop", flush=True)
+        loops = "firmware in the loop" if firmware_loop else "embedded firmware models"
+        print(f"simulated Crazyflie ({scene.name}, {loops}) on {server.uri} - Ctrl-C to stop", flush=True)
         try:
             done.wait(args.duration)
         except KeyboardInterrupt:

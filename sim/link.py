@@ -11,6 +11,8 @@ URI query parameters:
     noise=1.0       sensor noise scale (0 = exact sensors)
     autoreset=S     put the drone back at the start S seconds after a crash
     id=NAME         extra key, to hold several drones on one scene
+    firmware=PATH   firmware in the loop from this crazyflie-firmware checkout (default: the environment
+                    variable CRAZY_SAFEGIL_FIRMWARE, else the embedded Python models; sim/fwloop.py)
 
 A drone lives as long as its URI is in use and across reconnects, like a real
 one staying powered; `get_drone(uri)` returns it (for tests and lockstep
@@ -29,13 +31,14 @@ from cflib.crtp.crtpstack import CRTPPacket
 from cflib.crtp.exceptions import WrongUriType
 
 from crazy_safegil.course.scene import load_scene
+from crazy_safegil.sim import fwloop
 from crazy_safegil.sim.crtp import is_zero_rpyt
 from crazy_safegil.sim.drone import RealTimeClock, SimulatedCrazyflie
 from crazy_safegil.sim.errors import SimError
 
 SCHEME = "sim://"
 RECEIVE_SLICE_S = 0.05
-_QUERY_KEYS = {"seed", "lockstep", "step", "noise", "autoreset", "id"}
+_QUERY_KEYS = {"seed", "lockstep", "step", "noise", "autoreset", "id", "firmware"}
 
 _drones: dict[str, tuple[SimulatedCrazyflie, RealTimeClock | None]] = {}
 _drones_lock = threading.Lock()
@@ -70,6 +73,7 @@ def parse_uri(uri: str) -> dict:
         "step_s": one("step", float, 0.01),
         "noise_scale": one("noise", float, 1.0),
         "auto_reset_s": one("autoreset", float, None),
+        "firmware": one("firmware", str, None),
     }
     if not 0.002 <= opts["step_s"] <= 1.0:
         raise SimError(f"step must be in [0.002, 1] s, got {opts['step_s']} in {uri!r}")
@@ -84,6 +88,7 @@ def get_drone(uri: str) -> SimulatedCrazyflie:
             drone = SimulatedCrazyflie(load_scene(opts["scene"]), opts["seed"], lockstep=opts["lockstep"],
                                        step_s=opts["step_s"], noise_scale=opts["noise_scale"])
             drone.fw.config.auto_reset_s = opts["auto_reset_s"]
+            fwloop.install(drone.fw, opts["firmware"])
             clock = None if opts["lockstep"] else RealTimeClock(drone).start()
             _drones[uri] = (drone, clock)
         return _drones[uri][0]
