@@ -377,3 +377,17 @@ def make_factory(checkout: str | os.PathLike):
         return FirmwareLoop(cf, fw)
 
     return factory
+
+
+FIRMWARE_ENV = "CRAZY_SAFEGIL_FIRMWARE"     # a checkout: firmware in the loop where none is given
+
+
+def install(fw, checkout: str | os.PathLike | None = None) -> bool:
+    """Put the firmware of `checkout` (else of $CRAZY_SAFEGIL_FIRMWARE; neither: leave the Python
+    models) into `fw`'s loop and reboot it; True if installed. A bad checkout is a one-line SimError."""
+    checkout = checkout or os.environ.get(FIRMWARE_ENV) or None
+    if checkout is None:
+        return False
+    fw.config.loop_factory = make_factory(checkout)
+    fw.reset(fw.seed)
+    return True
