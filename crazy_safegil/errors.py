@@ -16,6 +16,8 @@ class Terminated(Exception):
     def __init__(self, signal_name: str, message: str):
         super().__init__(message)
         self.signal_name = signal_name
+        # What was done before the signal, for the command's summary (`fly`: its Session); None: nothing.
+        self.done = None
 
     @property
     def exit_code(self) -> int:

@@ -6,7 +6,7 @@ import logging
 import sys
 
 from crazy_safegil import validate
-from crazy_safegil.errors import UserError
+from crazy_safegil.errors import Terminated, UserError
 
 KNOWN_SCHEMES = ("radio://", "usb://", "udp://", "sim://", "tcp://", "serial://")
 
@@ -62,12 +62,15 @@ def _scene_for(args):
 
 
 def run_fly(args) -> int:
+    from crazy_safegil.teleop import status_line
     from crazy_safegil.teleop.app import FlyConfig
     from crazy_safegil.teleop.pilots import make_pilot
     from crazy_safegil.teleop.session import fly
     from crazy_safegil.teleop.sticks import Mapping
 
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+    # The stream of the moment (sys.stderr), not the one at set-up: the live status line redirects it
+    # to print cflib's warnings above the line.
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s", handlers=[_StderrNow()])
     scene = _scene_for(args)
     # The settings first: FlyConfig checks every number (crazy_safegil.validate) before anything is opened.
     seed = 0 if args.seed is None else args.seed
@@ -76,26 +79,38 @@ def run_fly(args) -> int:
                     filter_margin_m=args.filter_margin, filter_takeover=args.filter_takeover)
     mapping = Mapping.load(args.mapping) if args.mapping else None
     pilot = make_pilot(args.pilot, scene, seed, mapping)
-    session = fly(args.uri, cfg, pilot, args.out, guidance=args.guidance,
-                  guidance_onboard=args.guidance_onboard, append=args.append,
-                  seed_from_dataset=args.append and args.seed is None, view=args.view,
-                  hud=args.hud or args.pilot == "keyboard")
+    try:
+        with status_line.for_stdout() as display:
+            session = fly(args.uri, cfg, pilot, args.out, guidance=args.guidance,
+                          guidance_onboard=args.guidance_onboard, append=args.append,
+                          seed_from_dataset=args.append and args.seed is None, view=args.view,
+                          hud=args.hud or args.pilot == "keyboard", observer=display)
+    except Terminated as exc:             # Ctrl-C, SIGTERM: landed; the same summary, then the signal's line
+        if exc.done is not None:
+            _print_summary(args, exc.done)
+        raise
     _print_summary(args, session)
     return 0
 
 
+class _StderrNow(logging.StreamHandler):
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value):
+        pass
+
+
 def _print_summary(args, session) -> None:
-    import numpy as np
+    from crazy_safegil.teleop import status_line
 
     for e in session.episodes:
-        print(f"episode {e.index}: {e.outcome}, {e.frames} steps, closest approach {e.min_clearance_m:.3f} m, "
-              f"mean V {e.mean_value_m:.3f} m")
-    p = np.array(session.stats.periods_s[1:]) * 1000
-    if len(p):
-        jitter = np.abs(p - 10.0)
-        print(f"loop: {len(p)} steps, period p50 {np.median(p):.2f} ms, "
-              f"|jitter| p99 {np.percentile(jitter, 99):.2f} ms, "
-              f"CPU per step p50 {1e6 * np.median(session.stats.cpu_s):.0f} us, overruns {session.stats.overruns}")
+        print(status_line.episode_line(e))
+    loop = status_line.loop_line(session.stats)
+    if loop is not None:
+        print(loop)
     if session.ending is not None:
         print(f"ended early ({session.ending}): {len(session.episodes)} of {args.episodes} episodes flown")
     print(f"dataset: {args.out}", file=sys.stdout)

@@ -10,8 +10,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from crazy_safegil.errors import UserError
-from crazy_safegil.teleop.app import EpisodeSummary, FlyConfig, LoopStats
+from crazy_safegil.errors import Terminated, UserError
+from crazy_safegil.teleop.app import EpisodeSummary, FlightObserver, FlyConfig, LoopStats
 from crazy_safegil.teleop.flight import TOC_CACHE_DIR
 
 
@@ -34,7 +34,7 @@ def guidance_model(directory, scene, safe_angle_deg: float | None = None):
 
 def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard=None, append: bool = False,
         seed_from_dataset: bool = False, view: bool = False, hud: bool = False, rrd_path=None,
-        toc_cache=TOC_CACHE_DIR, forget_sim: bool = False) -> Session:
+        toc_cache=TOC_CACHE_DIR, forget_sim: bool = False, observer: FlightObserver | None = None) -> Session:
     """Fly `cfg.episodes` episodes of `pilot` over cflib at `uri` and record them in the dataset `out`.
 
     guidance: a guidance directory (`safegil guidance build`): SAFE-GIL's disturbance with dbar ~
@@ -48,7 +48,10 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
     The rerun recording goes to `rrd_path` (default out/rerun/flight-TIME.rrd); `view` also streams
     it to a viewer, `hud` shows the pygame HUD. forget_sim powers off an in-process sim:// drone
     afterwards (a later session on the same URI then starts from a fresh one).
-    Bad input raises UserError before anything is written.
+    observer (teleop.status_line.FlightDisplay for `safegil fly`) is told each event as it happens;
+    None flies quiet (the demo's collection).
+    Bad input raises UserError before anything is written. Ended by SIGINT/SIGTERM, it raises
+    Terminated (after the landing and the closing of the dataset) with the Session as its `done`.
     """
     import cflib.crtp
 
@@ -105,11 +108,15 @@ def fly(uri: str, cfg: FlyConfig, pilot, out, *, guidance=None, guidance_onboard
 
             hud_ = Hud()
         lockstep = _asks_lockstep(uri) or _is_lockstep(scf.cf)
-        app = TeleopApp(scf.cf, cfg, pilot, writer, model, view_, hud_, lockstep=lockstep, onboard=onboard)
+        app = TeleopApp(scf.cf, cfg, pilot, writer, model, view_, hud_, lockstep=lockstep, onboard=onboard,
+                        observer=observer)
         try:
             episodes = app.run()
         except LinkError as exc:
             raise UserError(f"{uri}: {exc} in {out}") from None
+        except Terminated as exc:        # the summary of what was flown goes with it
+            exc.done = Session(app.episodes, app.stats, app.ending)
+            raise
     finally:
         if app is not None:
             writer.close()

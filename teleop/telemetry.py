@@ -10,6 +10,10 @@ separate blocks (shared/reference/crazyflie.md):
   and the crash flag, for scripted pilots and flight summaries;
 - `guidance` (with on-board guidance): the drone's safeguide.dRoll, dPitch, dbar and value.
 
+Beside the blocks, cflib's radio link quality (%, `link_statistics.link_quality_updated`, from
+the Crazyradio's acknowledgements) is kept in `link_quality`: None over a link that reports none
+(sim://, udp://).
+
 All blocks run at the same period; `wait_newer()` returns once every block has
 delivered a sample newer than a given firmware timestamp, which is how a
 100 Hz loop stays in step with a lockstep simulator and notices a lost link
@@ -56,6 +60,10 @@ class Telemetry:
         self._merged: dict = {}
         self.counts: dict[str, int] = {}
         self._configs: list[LogConfig] = []
+        self.link_quality: float | None = None
+        self._quality = getattr(getattr(cf, "link_statistics", None), "link_quality_updated", None)
+        if self._quality is not None:
+            self._quality.add_callback(self._on_link_quality)
         self._add("state", [(v, "float") for v in STATE_VARS])
         # 26 bytes: roll, pitch, yaw and vbat as FP16, the 8 zones and supervisor.info as uint16.
         self._add("attitude_tof", [(v, "FP16") for v in ATTITUDE_VARS + ["pm.vbat"]]
@@ -84,7 +92,12 @@ class Telemetry:
             time.sleep(0.002)
         return self
 
+    def _on_link_quality(self, percent) -> None:
+        self.link_quality = float(percent)
+
     def stop(self) -> None:
+        if self._quality is not None:
+            self._quality.remove_callback(self._on_link_quality)
         for conf in self._configs:
             try:
                 conf.stop()
