@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "study": ("crazy_safegil.study.cli", "reproduce the paper's navigation and taxiing studies"),
     "guidance": ("crazy_safegil.guidance.cli", "build, check and plot the Crazyflie guidance model"),
     "fly": ("crazy_safegil.teleop.cli", "fly a Crazyflie (gamepad, keyboard or scripted) and record a dataset"),
+    "pad": ("crazy_safegil.teleop.pad_cli", "see a gamepad's axes and buttons and write a mapping file for fly"),
     "data": ("crazy_safegil.dataset.cli", "summarise or validate a recorded dataset"),
     "train": ("crazy_safegil.train.cli", "train the onboard BC policy from recorded datasets"),
     "export": ("crazy_safegil.export.cli", "export a trained policy to ONNX and C arrays"),

@@ -44,6 +44,18 @@ class Mapping:
             validate.integer(getattr(self, name), name, 0, 63)
         for action, button in self.buttons.items():
             validate.integer(button, f"buttons.{action}", 0, 63)
+        # One axis for two commands, or one button for two actions (take off and stop!), is a slip.
+        axes = {}
+        for name in ("roll_axis", "pitch_axis", "yaw_axis", "height_axis"):
+            other = axes.setdefault(getattr(self, name), name)
+            if other != name:
+                raise UserError(f"{other} and {name} are both axis {getattr(self, name)}: give each its own axis")
+        actions = {}
+        for action, button in self.buttons.items():
+            other = actions.setdefault(button, action)
+            if other != action:
+                raise UserError(f"buttons.{other} and buttons.{action} are both button {button}: give each action "
+                                f"its own button")
         validate.number(self.dead_band, "dead_band", 0.0, 0.9)
         validate.number(self.expo, "expo", 0.0, 1.0)
         # Full deflection may ask for more than the app's cap: the app clips every command to it.
@@ -54,7 +66,7 @@ class Mapping:
     @staticmethod
     def load(path: str | Path) -> "Mapping":
         """A mapping file, or the name of a shipped one (teleop/mappings/: xbox, ps, generic).
-        Keys starting with "_" are comments."""
+        Keys starting with "_" are comments; "made_by" is the mark of a file `safegil pad` wrote."""
         p = Path(path)
         if not p.exists() and p.parent == Path(".") and (MAPPINGS_DIR / f"{p.name}.json").is_file():
             p = MAPPINGS_DIR / f"{p.name}.json"
@@ -62,7 +74,7 @@ class Mapping:
             shipped = ", ".join(sorted(f.stem for f in MAPPINGS_DIR.glob("*.json")))
             raise UserError(f"mapping file {p} not found (shipped mappings: {shipped})")
         data = validate.load_json(p, f"mapping file {p}")
-        data = {k: v for k, v in data.items() if not k.startswith("_")}
+        data = {k: v for k, v in data.items() if not k.startswith("_") and k != "made_by"}
         known = {f.name for f in fields(Mapping)}
         unknown = set(data) - known
         if unknown:
