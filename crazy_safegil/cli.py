@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("crazy_safegil.export.cli", "export a trained policy to ONNX and C arrays"),
     "sim-eval": ("crazy_safegil.export.cli", "fly an exported C policy on board the simulator"),
     "flash": ("crazy_safegil.export.cli", "flash a firmware image to a Crazyflie over the radio"),
+    "preflight": ("crazy_safegil.teleop.preflight_cli", "check a Crazyflie before a flight, a fix for each failure"),
     "demo": ("crazy_safegil.demo.cli", "the end-to-end demo (what `make demo` runs)"),
 }
 # Actions of a command whose library lives further down the data flow than the command's module:

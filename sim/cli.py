@@ -25,6 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--auto-reset", type=validate.arg_float(0.0, 3600.0, lo_open=True, unit="s"), default=None,
                    metavar="S",
                    help="put the drone back at the start S seconds after a crash")
+    p.add_argument("--no-flow-deck", action="store_true",
+                   help="a drone without its Flow deck v2 (deck.bcFlow2 0, range.zrange and motion.* read 0)")
+    p.add_argument("--battery-v", type=validate.arg_float(3.0, 4.2, unit="V"), default=4.2, metavar="V",
+                   help="the battery's open-circuit voltage at power-on (V; 4.2 full, 3.0 empty)")
     p.add_argument("--firmware", default=None, metavar="CHECKOUT",
                    help="firmware in the loop: fly crazyflie-firmware's own PID controller, power distribution and "
                         "Kalman filter, built from this checkout (default: $CRAZY_SAFEGIL_FIRMWARE, else the "
@@ -40,11 +44,13 @@ def run_sim(args) -> int:
     from crazy_safegil.sim import fwloop
     from crazy_safegil.sim.drone import SimulatedCrazyflie
     from crazy_safegil.sim.errors import SimError
+    from crazy_safegil.sim.link import firmware_config
     from crazy_safegil.sim.udp import UdpServer
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(message)s")
     scene = load_scene(args.scene)
-    drone = SimulatedCrazyflie(scene, args.seed, noise_scale=args.noise)
+    drone = SimulatedCrazyflie(scene, args.seed, noise_scale=args.noise,
+                               config=firmware_config(not args.no_flow_deck, args.battery_v))
     drone.fw.config.auto_reset_s = args.auto_reset
     firmware_loop = fwloop.install(drone.fw, args.firmware)
     try:

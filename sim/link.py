@@ -13,6 +13,8 @@ URI query parameters:
     id=NAME         extra key, to hold several drones on one scene
     firmware=PATH   firmware in the loop from this crazyflie-firmware checkout (default: the environment
                     variable CRAZY_SAFEGIL_FIRMWARE, else the embedded Python models; sim/fwloop.py)
+    flowdeck=0      no Flow deck v2 on the drone (deck.bcFlow2 0, range.zrange and motion.* 0; default 1)
+    battery=V       the battery's open-circuit voltage at power-on, 3.0 .. 4.2 V (default 4.2: full)
 
 A drone lives as long as its URI is in use and across reconnects, like a real
 one staying powered; `get_drone(uri)` returns it (for tests and lockstep
@@ -35,10 +37,12 @@ from crazy_safegil.sim import fwloop
 from crazy_safegil.sim.crtp import is_zero_rpyt
 from crazy_safegil.sim.drone import RealTimeClock, SimulatedCrazyflie
 from crazy_safegil.sim.errors import SimError
+from crazy_safegil.sim.firmware import FirmwareConfig
 
 SCHEME = "sim://"
 RECEIVE_SLICE_S = 0.05
-_QUERY_KEYS = {"seed", "lockstep", "step", "noise", "autoreset", "id", "firmware"}
+_QUERY_KEYS = {"seed", "lockstep", "step", "noise", "autoreset", "id", "firmware", "flowdeck", "battery"}
+BATTERY_RANGE_V = (3.0, 4.2)
 
 _drones: dict[str, tuple[SimulatedCrazyflie, RealTimeClock | None]] = {}
 _drones_lock = threading.Lock()
@@ -69,15 +73,33 @@ def parse_uri(uri: str) -> dict:
     opts = {
         "scene": scene,
         "seed": one("seed", int, 0),
-        "lockstep": one("lockstep", lambda s: s.lower() in ("1", "true", "yes"), False),
+        "lockstep": one("lockstep", _flag, False),
         "step_s": one("step", float, 0.01),
         "noise_scale": one("noise", float, 1.0),
         "auto_reset_s": one("autoreset", float, None),
         "firmware": one("firmware", str, None),
+        "flow_deck": one("flowdeck", _flag, True),
+        "battery_v": one("battery", float, None),
     }
     if not 0.002 <= opts["step_s"] <= 1.0:
         raise SimError(f"step must be in [0.002, 1] s, got {opts['step_s']} in {uri!r}")
+    lo, hi = BATTERY_RANGE_V
+    if opts["battery_v"] is not None and not lo <= opts["battery_v"] <= hi:
+        raise SimError(f"battery must be in [{lo}, {hi}] V, got {opts['battery_v']} in {uri!r}")
     return opts
+
+
+def _flag(s: str) -> bool:
+    if s.lower() in ("1", "true", "yes"):
+        return True
+    if s.lower() in ("0", "false", "no"):
+        return False
+    raise ValueError(s)
+
+
+def firmware_config(flow_deck: bool = True, battery_v: float | None = None) -> FirmwareConfig:
+    """The drone's hardware as a FirmwareConfig: with or without its Flow deck, its battery's charge."""
+    return FirmwareConfig(decks=("bcFlow2",) if flow_deck else (), battery_v=battery_v)
 
 
 def get_drone(uri: str) -> SimulatedCrazyflie:
@@ -86,7 +108,8 @@ def get_drone(uri: str) -> SimulatedCrazyflie:
     with _drones_lock:
         if uri not in _drones:
             drone = SimulatedCrazyflie(load_scene(opts["scene"]), opts["seed"], lockstep=opts["lockstep"],
-                                       step_s=opts["step_s"], noise_scale=opts["noise_scale"])
+                                       step_s=opts["step_s"], noise_scale=opts["noise_scale"],
+                                       config=firmware_config(opts["flow_deck"], opts["battery_v"]))
             drone.fw.config.auto_reset_s = opts["auto_reset_s"]
             fwloop.install(drone.fw, opts["firmware"])
             clock = None if opts["lockstep"] else RealTimeClock(drone).start()

@@ -109,7 +109,7 @@ def build(drone: "SimulatedCrazyflie") -> list[LogVar]:
     v += [
         LogVar("range", "zrange", UINT16, lambda: fw.zrange_mm),
         *(LogVar("range", n, UINT16, lambda: 0) for n in ("front", "back", "up", "left", "right")),
-        LogVar("motion", "motion", UINT8, lambda: 1),
+        LogVar("motion", "motion", UINT8, lambda: int(fw.config.flow_deck)),
         LogVar("motion", "deltaX", INT16, lambda: 0),
         LogVar("motion", "deltaY", INT16, lambda: 0),
         LogVar("motion", "squal", UINT8, fw.flow_squal),

@@ -3,7 +3,8 @@ crazyflie-firmware, each bound to the part of the simulation it drives, or store
 simulation has no such part ("answered but inert": readable, writable, persistent where the
 firmware's is, but without effect; docs/simulator.md lists which are which).
 
-Deck presence parameters of the decks that are not attached read 0, as on a drone without them.
+Deck presence parameters of the decks that are not attached (FirmwareConfig.decks) read 0, as on a
+drone without them.
 Read-only parameters have no default value (the firmware answers ENOENT).
 """
 from __future__ import annotations
@@ -19,7 +20,6 @@ from crazy_safegil.sim.supervisor import SupervisorParams
 if TYPE_CHECKING:
     from crazy_safegil.sim.drone import SimulatedCrazyflie
 
-DECKS_PRESENT = ("bcFlow2",)
 DECKS = ("bcAI", "bcActiveMarker", "bcBuzzer", "bcCPPM", "bcColorLedBot", "bcColorLedTop", "bcDWM1000",
          "bcFlow", "bcFlow2", "bcGTGPS", "bcLedRing", "bcLighthouse4", "bcLoco", "bcMultiranger", "bcOA",
          "bcUSD", "bcZRanger", "bcZRanger2")
@@ -107,7 +107,7 @@ class ParamStore:
 def build(drone: "SimulatedCrazyflie", store: ParamStore) -> list[ParamVar]:
     fw = drone.fw
     const = lambda c: (lambda: c)  # noqa: E731
-    out = [ParamVar("deck", d, UINT8, const(int(d in DECKS_PRESENT))) for d in DECKS]
+    out = [ParamVar("deck", d, UINT8, const(int(d in fw.config.decks))) for d in DECKS]
 
     def stored(group, name, vtype, default, persistent):
         key = f"{group}.{name}"

@@ -385,6 +385,11 @@ class Battery:
         self._f_hover = params.mass_kg * params.gravity_m_s2
         self.soc = np.full(self.n, float(soc0))
 
+    @classmethod
+    def soc_at(cls, ocv_v: float | None) -> float:
+        """The state of charge (0..1) whose open-circuit voltage is ocv_v (V); None: full."""
+        return 1.0 if ocv_v is None else float(np.interp(ocv_v, cls._OCV, cls._SOC))
+
     def current_a(self, thrust_pwm) -> np.ndarray:
         f = self.params.thrust_n(thrust_pwm)
         return self.idle_current_a + self.hover_current_a * (f / self._f_hover) ** 1.5

@@ -21,6 +21,26 @@ from crazy_safegil.guidance.onboard import GROUP, scene_id, state_layout_id
 LOG_VARS = tuple(f"{GROUP}.{n}" for n in ("dRoll", "dPitch", "dbar", "value"))
 
 
+def check_drone_guidance(cf, scene, timeout_s: float = 5.0) -> tuple[int, int]:
+    """The (scene id, input layout id) of the guidance the connected drone carries, read from its
+    parameters safeguide.scene and safeguide.layout; UserError when it has none, or one made for
+    another course than `scene` or another input layout than this version's."""
+    toc = cf.param.toc.toc
+    if GROUP not in toc or not {"enable", "dmax", "seed", "scene", "layout"} <= set(toc[GROUP]):
+        raise UserError("the drone's firmware has no on-board guidance (no safeguide parameters): build it with "
+                        "`tools/build_firmware.sh CRAZYFLIE_BASE POLICY_C GUIDANCE_C` and flash it")
+    got_scene, got_layout = (int(cf.param.get_value(f"{GROUP}.{n}", timeout=timeout_s)) for n in ("scene", "layout"))
+    want = scene_id(scene.content_hash())
+    if got_scene != want:
+        raise UserError(f"the drone's on-board guidance was built for another course (safeguide.scene "
+                        f"0x{got_scene:08x}, '{scene.name}' is 0x{want:08x}): export and flash the guidance of "
+                        f"'{scene.name}'")
+    if got_layout != state_layout_id():
+        raise UserError(f"the drone's on-board guidance reads another input layout (0x{got_layout:08x}, this "
+                        f"version's is 0x{state_layout_id():08x}): re-export and flash it")
+    return got_scene, got_layout
+
+
 class DroneGuidance:
     """The drone's own guidance as a `collect.safegil.DisturbanceSource` (d in deg, user sense)."""
 
@@ -28,21 +48,9 @@ class DroneGuidance:
     LOG_VARS = LOG_VARS
 
     def __init__(self, cf, scene, dmax: float, dbar_max: float, seed: int = 1):
-        toc = cf.param.toc.toc
-        if GROUP not in toc or not {"enable", "dmax", "seed", "scene", "layout"} <= set(toc[GROUP]):
-            raise UserError("the drone's firmware has no on-board guidance (no safeguide parameters): build it with "
-                            "`tools/build_firmware.sh CRAZYFLIE_BASE POLICY_C GUIDANCE_C` and flash it")
+        check_drone_guidance(cf, scene)
         if not 0.0 <= dmax <= dbar_max:
             raise UserError(f"--dmax {dmax} is outside [0, {dbar_max:g}] of the on-board guidance")
-        got_scene, got_layout = (int(cf.param.get_value(f"{GROUP}.{n}", timeout=5)) for n in ("scene", "layout"))
-        want = scene_id(scene.content_hash())
-        if got_scene != want:
-            raise UserError(f"the drone's on-board guidance was built for another course (safeguide.scene "
-                            f"0x{got_scene:08x}, '{scene.name}' is 0x{want:08x}): export and flash the guidance of "
-                            f"'{scene.name}'")
-        if got_layout != state_layout_id():
-            raise UserError(f"the drone's on-board guidance reads another input layout (0x{got_layout:08x}, this "
-                            f"version's is 0x{state_layout_id():08x}): re-export and flash it")
         self.cf = cf
         self.dmax = float(dmax)
         cf.param.set_value(f"{GROUP}.dmax", self.dmax)
