@@ -8,12 +8,14 @@ flash above the 16 KB bootloader): an nRF51 image or random bytes are refused as
 """
 from __future__ import annotations
 
+import contextlib
 import struct
 import sys
 import zipfile
 from pathlib import Path
 
 from crazy_safegil.errors import UserError
+from crazy_safegil.progress import ProgressBar
 
 STM32_FLASH_BASE = 0x08000000
 STM32_APP_START = 0x08004000           # the bootloader keeps the first 16 KB
@@ -128,13 +130,8 @@ def flash(image_path, uri: str, verify_after: bool = True, out=sys.stderr) -> di
                              f"overwritten: the bootloader stays available, flash again") from None
         verified = False
         if verify_after:
-            def show(k, n):
-                if out is not None and (k == n or k % 16 == 0):
-                    out.write(f"\rverifying {k}/{n} pages")
-                    out.flush()
-            verify(lambda page: bl._cload.read_flash(TARGET_STM32, page), data, t.start_page, t.page_size, show)
-            if out is not None:
-                out.write("\n")
+            with ProgressBar("verifying", out, unit="pages") if out is not None else contextlib.nullcontext() as bar:
+                verify(lambda page: bl._cload.read_flash(TARGET_STM32, page), data, t.start_page, t.page_size, bar)
             verified = True
         bl.reset_to_firmware()
         return {"bytes": len(data), "pages": (len(data) + t.page_size - 1) // t.page_size, "verified": verified}

@@ -23,7 +23,6 @@ import json
 import math
 import shutil
 import sys
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -47,6 +46,7 @@ from crazy_safegil.dataset.observation import (
 )
 from crazy_safegil.errors import UserError
 from crazy_safegil.files import check_output_dir, make_temp_dir, publish_dir
+from crazy_safegil.progress import ProgressBar
 from crazy_safegil.train.config import MAX_INPUTS, MAX_LAYERS, MAX_WIDTH, TrainConfig, TrainError
 
 ACTIVATIONS = ("tanh", "relu")
@@ -181,31 +181,6 @@ def split_episodes(n_episodes: int, val_frac: float, seed: int) -> tuple[list[in
     return sorted(int(i) for i in groups[tr]), sorted(int(i) for i in groups[va])
 
 
-class _Progress:
-    """A progress bar on stderr, advanced by train_bc_many's on_step(done, total) (batched steps)."""
-
-    def __init__(self, stream=sys.stderr, width: int = 28):
-        self.stream, self.width = stream, width
-        self.t0, self._shown = time.monotonic(), -1
-
-    def __enter__(self):
-        return self
-
-    def __call__(self, n: int, total: int) -> None:
-        pct = int(100 * n / total)
-        if pct != self._shown:
-            self._shown = pct
-            done = int(self.width * n / total)
-            self.stream.write(f"\rtraining [{'#' * done}{'.' * (self.width - done)}] {pct:3d}% "
-                              f"step {n}/{total} {time.monotonic() - self.t0:.0f}s ")
-            self.stream.flush()
-
-    def __exit__(self, *exc):
-        if self._shown >= 0:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 @dataclass
 class _Fit:
     """One policy to fit: its inputs, labels, split and the BC problem train_bc_many solves."""
@@ -285,7 +260,7 @@ def fit_many(demos: list[Demonstrations], cfgs: list[TrainConfig],
     if len(demos) != len(cfgs):
         raise TrainError(f"fit_many needs one config per demonstration set, got {len(demos)} and {len(cfgs)}")
     fits = [_fit_problem(d, c) for d, c in zip(demos, cfgs)]
-    with _Progress(progress) if progress is not None else contextlib.nullcontext() as bar:
+    with ProgressBar("training", progress) if progress is not None else contextlib.nullcontext() as bar:
         try:
             trained = train_bc_many([f.problem for f in fits], on_step=bar)
         except UserError as exc:
