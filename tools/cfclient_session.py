@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from crazy_safegil.course.scene import load_scene
+from crazy_safegil.sim import fwloop
 from crazy_safegil.sim.drone import SimulatedCrazyflie
 from crazy_safegil.sim.udp import UdpServer
 
@@ -114,6 +115,7 @@ class Session:
         self.out.mkdir(parents=True, exist_ok=True)
         log = open(self.log, "w")
         drone = SimulatedCrazyflie(load_scene("empty"), seed=0)
+        fwloop.install(drone.fw)        # firmware in the loop where $CRAZY_SAFEGIL_FIRMWARE names a checkout
         self.server = UdpServer(drone, "127.0.0.1", PORT).start()
         self.setpoints = []
         receive = drone.receive
