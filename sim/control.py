@@ -7,9 +7,9 @@ PID gains in its ``pidInit`` tables), simplified:
   +-vz_max; vz PI -> thrust = thrust_base + thrust_scale * out, clamped to
   [thrust_min, thrust_max]. The firmware's defaults: pidZ kp 2 (its ki 0.5 is left out: the
   vz integrator already removes the steady-state error), pidVZ kp 25 ki 15, thrustScale 1000,
-  thrustMin 20000, zVelMax 1 m/s. The firmware's thrustBase (36000) is tuned for the bare
-  27 g drone; here it defaults to the hover PWM of DroneParams (about 41,360 for 32.5 g), so
-  the integrator starts at the right place.
+  thrustMin 20000, thrust up to UINT16_MAX, zVelMax 1 m/s x velMaxOverhead 1.1. The
+  firmware's thrustBase (36000) is tuned for the bare 27 g drone; here it defaults to the hover
+  PWM of DroneParams (about 41,360 for 32.5 g), so the integrator starts at the right place.
 - Hover velocity (hover setpoints): body-frame vx, vy PI -> pitch, roll setpoints, limited to
   +-20 deg (firmware pidVX/pidVY kp 25, ki 1 in deg per m/s, rLimit = pLimit = 20 deg).
 
@@ -36,14 +36,18 @@ class HeightHoldGains:
     thrust_scale (out = kp_vz * err + ki_vz * integral); thrusts in PWM 0..65535."""
 
     kp_z: float = 2.0  # (m/s) per m
-    vz_max_m_s: float = 1.0  # limit of the vz setpoint
+    # limit of the vz setpoint: the firmware's pidZ output limit, zVelMax 1 m/s times its
+    # velMaxOverhead 1.1 (position_controller_pid.c; it was 1.0 here before it was measured)
+    vz_max_m_s: float = 1.1
     kp_vz: float = 25.0  # out per (m/s)
     ki_vz: float = 15.0  # out per m (integral of the vz error)
     vz_integ_limit_m: float = 1.0  # anti-windup clamp of the vz integral
     thrust_scale: float = 1000.0  # PWM per unit of out
     thrust_base: float = field(default_factory=_default_base)  # PWM, ~ hover
     thrust_min: float = 20000.0
-    thrust_max: float = 60000.0
+    # the position loop saturates at UINT16_MAX (velocityController); 60000 is the RPYT
+    # commander's limit of a pilot's thrust, not the height hold's (it was 60000 here)
+    thrust_max: float = 65535.0
 
 
 @dataclass(frozen=True)

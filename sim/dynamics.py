@@ -47,9 +47,13 @@ class DroneParams:
       K_xy = 9.1785e-7, K_z = 10.311e-7 N s/(m rad) per rotor; at hover (omega ~ 2080 rad/s per
       rotor, omega = 0.04076521 pwm + 380.8359) that is ~7.6e-3 N/(m/s) horizontally and
       ~8.6e-3 N/(m/s) vertically: the linear coefficients below.
-    - Attitude loop: the firmware's cascaded attitude/rate PIDs settle a roll/pitch step in
-      ~0.2-0.3 s; modelled as first order with tau_att_s = 0.08 s. Tilt limited to the
-      firmware's/cfclient's 30 deg attitude limit; tilt rate limited to 720 deg/s.
+    - Attitude loop: the firmware's cascaded attitude/rate PIDs (controllerPid, closed around a
+      rigid body with this thrust map and 20 ms motors; benchmarks/firmware_vs_python.py) answer
+      a 10 deg roll/pitch step with ~15 ms of delay and a ~0.12 s time constant (63 % at 0.14 s,
+      10 % overshoot); the first-order lag closest to it over 0.5 s has tau_att_s = 0.125 s (it
+      was 0.08 s, a guess, before it was measured: docs/simulator.md, "Measured against the
+      firmware"). Tilt limited to the firmware's/cfclient's 30 deg attitude limit; tilt rate
+      limited to 720 deg/s.
     - radius_m: collision radius, half the 92 mm motor-to-motor diagonal plus the propellers
       (~ 0.06 m).
     """
@@ -62,7 +66,7 @@ class DroneParams:
     thrust_c: float = 5.484560e-4
     n_motors: int = 4
     pwm_max: float = 65535.0
-    tau_att_s: float = 0.08
+    tau_att_s: float = 0.125
     max_tilt_rad: float = math.radians(MAX_TILT_DEG)
     max_tilt_rate_rad_s: float = math.radians(720.0)
     drag_xy_n_per_m_s: float = 7.6e-3

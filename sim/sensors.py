@@ -317,6 +317,32 @@ def zrange_one(s: list, noise: SensorNoise | None = None, rng: np.random.Generat
     return round(min(max(r, 0.0), ZRANGE_MAX_MM)) if valid else ZRANGE_MAX_MM
 
 
+FLOW_NPIX = 35.0              # PMW3901 pixels across its aperture (the firmware's mm_flow.c)
+FLOW_THETAPIX_RAD = 0.71674   # 2 sin(42 deg / 2), the aperture in mm_flow.c
+FLOW_RESOLUTION = 0.10        # counts reported per motion pixel, inverse (mm_flow.c)
+
+
+def flow_counts_one(vx_body_m_s: float, vy_body_m_s: float, z_m: float, cos_tilt: float, gyro_x_rad_s: float,
+                    gyro_y_rad_s: float, dt_s: float, noise_counts: float = 0.0,
+                    rng: np.random.Generator | None = None) -> tuple[int, int]:
+    """The Flow deck v2's accumulated motion (deltaX, deltaY as flowdeck_v1v2.c hands them to the
+    estimator: `accpx`, `accpy`, integer counts) over dt_s: the inverse of the firmware's flow
+    measurement model (mm_flow.c, lever arm 0), so the firmware's Kalman filter fed these sees
+    a camera that agrees with its own model, plus Gaussian count noise and the integer rounding
+    of the sensor. Body-frame velocities (the Kalman filter's PX, PY), height above the floor,
+    cos_tilt = R[2][2] = cos roll cos pitch, body rates (rad/s, right-handed)."""
+    k = dt_s * FLOW_NPIX / FLOW_THETAPIX_RAD / FLOW_RESOLUTION
+    z = max(z_m, 0.1)      # mm_flow.c saturates its height at 0.1 m
+    nx = k * (vx_body_m_s * cos_tilt / z - gyro_y_rad_s)
+    ny = k * (vy_body_m_s * cos_tilt / z + gyro_x_rad_s)
+    if noise_counts > 0.0:
+        if rng is None:
+            raise ValueError("flow_counts_one: noise given without rng")
+        wx, wy = rng.standard_normal(2).tolist()
+        nx, ny = nx + noise_counts * wx, ny + noise_counts * wy
+    return round(nx), round(ny)
+
+
 def _tof_dist_m(px, py, yaw, scene: Scene, off, hw):
     """Nearest hit distance (m, inf for none) per horizontal zone, [n, Z]; see tof_row_mm."""
     n = px.shape[0]

@@ -79,9 +79,11 @@ def test_first_order_attitude_and_limits():
     s = dyn.initial_state([[0.0, 0.0]], 1.0)
     n_tau = int(round(P.tau_att_s / DT))
     s1 = _run(s, 0.1, -0.05, 0.0, P.hover_pwm(), P, n_tau)
-    assert s1[0, ROLL] == pytest.approx(0.1 * (1 - math.exp(-1)), rel=1e-9)
-    assert s1[0, PITCH] == pytest.approx(-0.05 * (1 - math.exp(-1)), rel=1e-9)
-    s2 = _run(s, 1.0, -1.0, 0.0, P.hover_pwm(), P, 500)  # beyond the tilt limit
+    frac = 1 - math.exp(-n_tau * DT / P.tau_att_s)     # the exact discrete lag: tau need not be n DT
+    assert s1[0, ROLL] == pytest.approx(0.1 * frac, rel=1e-9)
+    assert s1[0, PITCH] == pytest.approx(-0.05 * frac, rel=1e-9)
+    # beyond the tilt limit, 16 tau, from high enough not to reach the floor tilted meanwhile
+    s2 = _run(dyn.initial_state([[0.0, 0.0]], 5.0), 1.0, -1.0, 0.0, P.hover_pwm(), P, 1000)
     assert s2[0, ROLL] == pytest.approx(P.max_tilt_rad, abs=1e-5)
     assert s2[0, PITCH] == pytest.approx(-P.max_tilt_rad, abs=1e-5)
     assert s2[0, ROLL] <= P.max_tilt_rad
@@ -168,8 +170,9 @@ def test_height_hold_reaches_target_without_steady_state_error():
 
 def test_height_hold_limits():
     g = HeightHoldGains()
-    th, integ = height_hold(np.array([0.0]), np.array([0.9]), np.array([5.0]), np.zeros(1), g, 0.01)
-    # vz setpoint clipped to vz_max = 1: err = 0.1, out = kp_vz * 0.1 + ki_vz * 0.001
+    th, integ = height_hold(np.array([0.0]), np.array([1.0]), np.array([5.0]), np.zeros(1), g, 0.01)
+    # vz setpoint clipped to vz_max = 1.1 (the firmware's 1 m/s x 1.1): err = 0.1,
+    # out = kp_vz * 0.1 + ki_vz * 0.001
     assert th[0] == pytest.approx(g.thrust_base + g.thrust_scale * (g.kp_vz * 0.1 + g.ki_vz * 0.001))
     assert integ[0] == pytest.approx(0.001)
     th, _ = height_hold(np.array([0.0]), np.array([-10.0]), np.array([5.0]), np.zeros(1), g, 0.01)

@@ -9,7 +9,7 @@ value (no value model output) never engages it.
 
 `AttitudeLagFilter` is the same filter for a drone whose roll and pitch lag their setpoint. The
 guidance value function V(x, y, vx, vy) assumes the commanded lean acts at once; on the drone the
-attitude loop tracks it like a first-order lag (tau ~ 0.08 s), so switching when V(x) < eps is too
+attitude loop tracks it like a first-order lag (tau ~ 0.125 s), so switching when V(x) < eps is too
 late: the drone keeps its old lean while the new one builds up (the paper, Sec. V-C: "delays
 between the desired and realized control during deployment result in failures"). This filter
 decides on a model that has the lag (planar double integrator + first-order roll/pitch, 6 states):
@@ -65,8 +65,12 @@ class LeastRestrictiveFilter:
 @dataclass(frozen=True)
 class AttitudeLag:
     """Roll and pitch follow their setpoint as a first-order lag (the firmware's cascaded attitude
-    PID; the simulator's step response reaches 63 % after about tau_s)."""
-    tau_s: float = 0.08
+    PID; the simulator's step response reaches 63 % after about tau_s). 0.125 s: the first-order
+    lag closest to crazyflie-firmware's attitude + rate PID around the rigid body (15 ms delay,
+    0.12 s time constant; benchmarks/firmware_vs_python.py, docs/simulator.md "Measured against
+    the firmware"), as the simulator's DroneParams.tau_att_s; it was 0.08 s, which the filter
+    then assumed the lean to build up 1.6 times faster than it does."""
+    tau_s: float = 0.125
     g_m_s2: float = 9.81
 
     def step(self, s: np.ndarray, u_deg: np.ndarray, dt_s: float) -> np.ndarray:
@@ -90,7 +94,7 @@ class AttitudeLagFilter:
     model: the value model (value(x4, level), optimal_control(x4, level) leaning at the backup's
     angle); clearance: l(x, y) of the course in m. A non-finite state or command flies level."""
 
-    def __init__(self, model, clearance: Clearance, eps: float, level: float = 0.0, horizon_s: float = 0.3,
+    def __init__(self, model, clearance: Clearance, eps: float, level: float = 0.0, horizon_s: float = 0.5,
                  dt_s: float = 0.02, period_s: float = 0.01, lag: AttitudeLag = AttitudeLag()):
         self.model, self.clearance, self.eps, self.level = model, clearance, float(eps), float(level)
         self.horizon_s, self.dt_s, self.period_s, self.lag = horizon_s, dt_s, period_s, lag
