@@ -25,8 +25,9 @@ Python path's figures are what tests/test_sim_vs_firmware_figures.py checks.
 
 Usage: .venv/bin/python benchmarks/firmware_vs_python.py [--firmware CHECKOUT] [--bindings DIR]
        [--out DIR] [--seeds N] [--write-stream PATH]
-CHECKOUT defaults to $CRAZY_SAFEGIL_FIRMWARE_CHECKOUT; DIR (a built `cffirmware`, e.g. the
-checkout's build/ after `make bindings_python`) defaults to CHECKOUT/build.
+CHECKOUT defaults to $CRAZY_SAFEGIL_FIRMWARE_CHECKOUT and is built through sim/fwbindings.py's
+cache; --bindings DIR instead imports a built `cffirmware` from DIR (e.g. the checkout's build/
+after `make bindings_python`).
 """
 from __future__ import annotations
 
@@ -65,46 +66,48 @@ STEP_DEG = 10.0
 
 # ----------------------------------------------------------------------------------- bindings
 def load_firmware(checkout: str | None, bindings: str | None):
-    """Import cffirmware: sim/fwbindings.py's cached build where it exists, else a built DIR."""
-    try:
-        fwb = importlib.import_module("crazy_safegil.sim.fwbindings")
-    except ImportError:
-        fwb = None
-    build = getattr(fwb, "build", None) if fwb else None
-    if build is not None and checkout and not bindings:
-        mod = build(checkout)
-        return mod if not isinstance(mod, (str, Path)) else _import_from(Path(mod))
-    if not bindings and checkout:
+    """(cffirmware module, the .so whose symbol table it has): sim/fwbindings.py's cached build of
+    CHECKOUT where that module exists, else a built DIR (CHECKOUT/build by default)."""
+    if checkout and not bindings:
+        try:
+            from crazy_safegil.sim import fwbindings
+        except ImportError:
+            fwbindings = None
+        if fwbindings is not None:
+            from crazy_safegil.sim.errors import SimError
+            try:
+                so = next(fwbindings.build(checkout).glob("_cffirmware*.so"))
+                return fwbindings.load(checkout), so
+            except SimError as exc:
+                raise UserError(str(exc)) from None
         bindings = str(Path(checkout) / "build")
     if not bindings:
         raise UserError("no firmware: give --firmware CHECKOUT (or set CRAZY_SAFEGIL_FIRMWARE_CHECKOUT) "
                         "or --bindings DIR with a built cffirmware")
-    return _import_from(Path(bindings))
-
-
-def _import_from(d: Path):
-    if not any(d.glob("_cffirmware*.so")):
+    d = Path(bindings)
+    so = next(d.glob("_cffirmware*.so"), None)
+    if so is None:
         raise UserError(f"{d}: no built cffirmware (_cffirmware*.so); run `make bindings_python` in the checkout")
     sys.path.insert(0, str(d))
-    return importlib.import_module("cffirmware")
+    return importlib.import_module("cffirmware"), so
 
 
 class FirmwareStatics:
     """controller_pid.c's attitudeDesired and rateDesired (file statics, not wrapped by SWIG), read
     through the library's symbol table: the attitude the position loop asked for and the rates the
-    attitude loop asked for, without a second copy of the controller."""
+    attitude loop asked for, without a second copy of the controller. `so`: a file with the loaded
+    library's contents (fwbindings loads a temporary copy, gone once imported); the load address
+    is that of the loaded file in /proc/self/maps."""
 
-    def __init__(self, cf):
-        so = cf._cffirmware.__file__
+    def __init__(self, cf, so: Path):
         if shutil.which("nm") is None:
             raise UserError("nm (binutils) is needed to read the controller's attitude setpoint")
         syms = {}
-        for line in subprocess.run(["nm", so], capture_output=True, text=True, check=True).stdout.splitlines():
+        for line in subprocess.run(["nm", str(so)], capture_output=True, text=True, check=True).stdout.splitlines():
             p = line.split()
             if len(p) == 3:
                 syms.setdefault(p[2], int(p[0], 16))
-        lib = ctypes.CDLL(so)
-        base = ctypes.cast(lib.positionController, ctypes.c_void_p).value - syms["positionController"]
+        base = _load_address(cf._cffirmware.__file__)
         self._att = base + syms["attitudeDesired"] + 4      # attitude_t: uint32 timestamp, then floats
         self._rate = base + syms["rateDesired"] + 4
 
@@ -113,6 +116,16 @@ class FirmwareStatics:
 
     def rate_desired(self):
         return tuple(ctypes.c_float.from_address(self._rate + 4 * i).value for i in range(3))
+
+
+def _load_address(path: str) -> int:
+    real = os.path.realpath(path)
+    with open("/proc/self/maps") as f:
+        for line in f:
+            p = line.split(maxsplit=5)
+            if len(p) == 6 and int(p[2], 16) == 0 and p[5].strip().removesuffix(" (deleted)") in (path, real):
+                return int(p[0].split("-")[0], 16)
+    raise UserError(f"cannot find {path} in this process's memory map (Linux /proc needed)")
 
 
 # ----------------------------------------------------------------------------------- a) record
@@ -487,8 +500,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     t_start = time.perf_counter()
     try:
-        cf = load_firmware(a.firmware, a.bindings)
-        statics = FirmwareStatics(cf)
+        cf, so = load_firmware(a.firmware, a.bindings)
+        statics = FirmwareStatics(cf, so)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

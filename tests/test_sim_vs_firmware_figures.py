@@ -112,7 +112,7 @@ def test_firmware_comparison(tmp_path):
     assert sorted(p.name for p in tmp_path.glob("*.png")) == ["attitude_step.png", "controller_replay.png",
                                                               "hover_estimate.png", "hover_velocity.png"]
     doc = json.loads((DATA / B.STREAM_FILE).read_text())
-    cf = B.load_firmware(CHECKOUT, None)
-    fw = B.replay_firmware(cf, B.FirmwareStatics(cf), B.stream_from_json(doc))
+    cf, so = B.load_firmware(CHECKOUT, None)
+    fw = B.replay_firmware(cf, B.FirmwareStatics(cf, so), B.stream_from_json(doc))
     if B._commit(CHECKOUT) == doc["firmware_commit"]:       # the same firmware answers the same
         assert np.allclose(fw, np.array(doc["firmware_out"]), rtol=1e-5, atol=1e-3)
