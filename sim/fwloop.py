@@ -53,7 +53,6 @@ PREDICT_MS = 10                      # estimator_kalman.c: PREDICT_RATE 100 Hz
 FLOW_MS = 10                         # flowdeck_v1v2.c: vTaskDelay(10)
 ZRANGE_MS = 25                       # zranger2.c: 25 ms timing budget
 FLOW_STD_COUNTS = 2.0                # flowdeck_v1v2.c flowStdFixed
-FLOW_NPIX, FLOW_THETAPIX, FLOW_RESOLUTION = 35.0, 0.71674, 0.10   # mm_flow.c
 FLOW_OUTLIER_LIMIT = 100             # flowdeck_v1v2.c OULIER_LIMIT (counts)
 ZR_EXP_POINT_A, ZR_EXP_STD_A, ZR_EXP_POINT_B, ZR_EXP_STD_B = 2.5, 0.0025, 4.0, 0.2   # zranger2.c
 ZR_EXP_COEFF = math.log(ZR_EXP_STD_B / ZR_EXP_STD_A) / (ZR_EXP_POINT_B - ZR_EXP_POINT_A)
@@ -225,14 +224,10 @@ class FirmwareEstimator:
             return
         vbx = R[0] * s[dynamics.VX] + R[3] * s[dynamics.VY] + R[6] * s[dynamics.VZ]
         vby = R[1] * s[dynamics.VX] + R[4] * s[dynamics.VY] + R[7] * s[dynamics.VZ]
-        k = self.flow.dt * FLOW_NPIX / FLOW_THETAPIX / FLOW_RESOLUTION
-        sig = self.noise.vel_noise_m_s * R[8] / z * k
-        nx = k * (vbx * R[8] / z - w[1])
-        ny = k * (vby * R[8] / z + w[0])
-        if sig > 0.0:
-            nx += sig * self.rng.standard_normal()
-            ny += sig * self.rng.standard_normal()
-        nx, ny = round(nx), round(ny)
+        # the velocity noise as counts: d(counts)/d(v) of the model at this height and tilt
+        sig = self.noise.vel_noise_m_s * R[8] / z * self.flow.dt * sensors.FLOW_COUNTS_PER_RAD
+        nx, ny = sensors.flow_counts_one(vbx, vby, z, R[8], w[0], w[1], self.flow.dt, noise_counts=sig,
+                                         rng=self.rng)
         if abs(nx) < FLOW_OUTLIER_LIMIT and abs(ny) < FLOW_OUTLIER_LIMIT:
             self.flow.dpixelx, self.flow.dpixely = nx, ny
             g = self.cf.Axis3f()
@@ -340,25 +335,31 @@ class FirmwareLoop:
 
     def physics(self, s9: list, dt_s: float) -> list:
         """dt_s (the simulator's 2 ms tick) of 1 kHz stabilizer steps and 1 ms rigid-body motion."""
-        body, ctl, est, fw = self.body, self.controller, self.estimator, self.fw
+        body, fw = self.body, self.fw
         body.sync(s9)
         n = max(1, int(round(dt_s / STEP_S)))
         flying = fw.supervisor.is_flying
-        noise = est.noise
-        rng = self._imu_rng
         for i in range(n):
-            now_ms = fw.tick * 2 + i
-            w = body.w
-            gyro = [w[0] * RAD, w[1] * RAD, w[2] * RAD]
-            acc = list(body.acc_body_g)
-            if noise.att_noise_rad > 0.0:
-                gyro = [v + GYRO_NOISE_DEG_S * rng.standard_normal() for v in gyro]
-                acc = [v + ACC_NOISE_G * rng.standard_normal() for v in acc]
-            gyro_f, acc_f = ctl.filter_imu(gyro, acc)
-            self.pwm = ctl.step(now_ms, est.ext, gyro_f, acc_f)
-            est.step(now_ms, gyro_f, acc_f, flying)
-            body.step(self.pwm, STEP_S)
+            self.pwm = stabilizer_ms(body, self.controller, self.estimator, self._imu_rng, fw.tick * 2 + i, flying)
         return list(body.s9)
+
+
+def stabilizer_ms(body: RigidBody, ctl: FirmwareController, est: FirmwareEstimator, rng: np.random.Generator,
+                  now_ms: int, flying: bool) -> tuple[float, float, float, float]:
+    """One 1 ms stabilizer step (the one implementation, for `FirmwareLoop` and the batched evaluator's
+    firmware drones, sim/batch.py): the IMU from the rigid body, filtered, the controller on the
+    Kalman's last state, the Kalman task, 1 ms of motion; returns the motor commands (PWM)."""
+    w = body.w
+    gyro = [w[0] * RAD, w[1] * RAD, w[2] * RAD]
+    acc = list(body.acc_body_g)
+    if est.noise.att_noise_rad > 0.0:
+        gyro = [v + GYRO_NOISE_DEG_S * rng.standard_normal() for v in gyro]
+        acc = [v + ACC_NOISE_G * rng.standard_normal() for v in acc]
+    gyro_f, acc_f = ctl.filter_imu(gyro, acc)
+    pwm = ctl.step(now_ms, est.ext, gyro_f, acc_f)
+    est.step(now_ms, gyro_f, acc_f, flying)
+    body.step(pwm, STEP_S)
+    return pwm
 
 
 def make_factory(checkout: str | os.PathLike):

@@ -320,6 +320,7 @@ def zrange_one(s: list, noise: SensorNoise | None = None, rng: np.random.Generat
 FLOW_NPIX = 35.0              # PMW3901 pixels across its aperture (the firmware's mm_flow.c)
 FLOW_THETAPIX_RAD = 0.71674   # 2 sin(42 deg / 2), the aperture in mm_flow.c
 FLOW_RESOLUTION = 0.10        # counts reported per motion pixel, inverse (mm_flow.c)
+FLOW_COUNTS_PER_RAD = FLOW_NPIX / FLOW_THETAPIX_RAD / FLOW_RESOLUTION   # counts per rad of image motion
 
 
 def flow_counts_one(vx_body_m_s: float, vy_body_m_s: float, z_m: float, cos_tilt: float, gyro_x_rad_s: float,
@@ -331,7 +332,7 @@ def flow_counts_one(vx_body_m_s: float, vy_body_m_s: float, z_m: float, cos_tilt
     a camera that agrees with its own model, plus Gaussian count noise and the integer rounding
     of the sensor. Body-frame velocities (the Kalman filter's PX, PY), height above the floor,
     cos_tilt = R[2][2] = cos roll cos pitch, body rates (rad/s, right-handed)."""
-    k = dt_s * FLOW_NPIX / FLOW_THETAPIX_RAD / FLOW_RESOLUTION
+    k = dt_s * FLOW_COUNTS_PER_RAD
     z = max(z_m, 0.1)      # mm_flow.c saturates its height at 0.1 m
     nx = k * (vx_body_m_s * cos_tilt / z - gyro_y_rad_s)
     ny = k * (vy_body_m_s * cos_tilt / z + gyro_x_rad_s)
