@@ -355,6 +355,8 @@ def test_migrate_renames_the_tof_row_of_a_layout_2_recording(tmp_path, capsys):
     shutil.copytree(LAYOUT_2, root)
     assert store.layout(root) == 2
     assert "safegil data migrate" in validate(root)[0]
+    assert main(["data", "check", str(root)]) == 1
+    assert "extra feature" not in capsys.readouterr().out        # observation.tof is no extra: it is old
     before = store.read_frames(root)                 # read as it is, in the current schema
     assert store.column(before, "observation.environment_state").shape == (12, 8)
     assert main(["data", "migrate", str(root)]) == 0

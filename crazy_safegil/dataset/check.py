@@ -50,7 +50,7 @@ def summary(root: str | Path) -> dict:
         "late_frames": int((np.diff(fw)[same_ep] > LATE_FRAME_S).sum()) if len(fw) else 0,
         "max_clock_drift_ms": float(np.nanmax(np.abs(fw - ts)) * 1000) if len(fw) else 0.0,
         "layout": store.layout(root),
-        "extra_features": sorted(set(info.get("features", {})) - set(schema.FEATURE_BY_NAME)),
+        "extra_features": [line.split("'")[1] for line in extra_features(root)],
     }
     for e in eps:
         out["outcomes"][e["outcome"] or "?"] = out["outcomes"].get(e["outcome"] or "?", 0) + 1
@@ -117,6 +117,8 @@ def extra_features(root: str | Path) -> list[str]:
     tool added (LeRobot's add_features). Not a problem: LeRobot loads, edits and trains on it."""
     try:
         feats = store.read_info(root).get("features")
+        if store.layout(root) in (1, 2):
+            return []                   # its old columns are not extra: validate says to migrate it
     except store.DatasetError:
         return []                       # validate reports it
     feats = feats if isinstance(feats, dict) else {}
