@@ -98,8 +98,10 @@ def test_fly_guidance_onboard_records_the_drones_d_and_v(sim_link, guidance_c, c
     st, act = store.column(t_on, "observation.state"), store.column(t_on, "action")
     intent = np.array([ScriptedPilot(load_scene("w22")).intent(*r[[0, 1, 3, 4]].astype(np.float64)) for r in st])
     # (the pilot sees the simulator's truth, the dataset holds the estimate: close, not equal)
+    # (median ~1 deg: the estimate's error through the pilot's gain); a label holding the drone's d
+    # too would be off by |d| = 25 dbar, a median of ~3.75 deg.
     err = np.abs(act - intent).max(1)
-    assert np.median(err) < 1.0, np.median(err)
+    assert np.median(err) < 1.5, np.median(err)
     assert store.read_episodes(on)[0]["guided"] and store.read_provenance(on)["guidance"]["mode"] == "onboard-search"
     # The same pilot, guided by the drone (search) or by the host (gradient): V distributed alike. One
     # episode each: its frames are strongly correlated, so the iid KS critical value does not apply;
