@@ -256,7 +256,7 @@ class TeleopApp:
         # What the status line shows of the latest step (status()): the telemetry read, and V, |d|
         # and the filter of the last flying step.
         self._obs: dict = {}
-        self._shown = (math.nan, 0.0, False)
+        self._shown = (math.nan, math.nan, False)
         self._unplugged_airborne = False     # the pad was unplugged with the drone off the floor
 
     # ------------------------------------------------------------------ the loop

@@ -48,14 +48,17 @@ def loop_line(stats: LoopStats) -> str | None:
 
 
 def _num(v: float, fmt: str) -> str:
-    return format(v, fmt) if v is not None and math.isfinite(v) else "-"
+    if v is None or not math.isfinite(v):
+        return "-"
+    return format(0.0 if abs(v) < 0.005 else v, fmt)        # no "-0.00" for a drone on the floor
 
 
-def render(s: FlightStatus):
-    """The status line of `s` (a rich Text)."""
+def render(s: FlightStatus, width: int | None = None):
+    """The status line of `s` (a rich Text), cut to `width` characters (a terminal's: one line, not
+    wrapped onto a second that the next redraw would leave behind)."""
     from rich.text import Text
 
-    line = Text()
+    line = Text(no_wrap=True, overflow="ellipsis")
     line.append(f"{STATE_NAMES.get(s.state, s.state):<8}", style=_STATE_STYLE.get(s.state, ""))
     line.append(f"  episode {s.episode} of {s.episodes}")
     line.append(f"  battery {_num(s.vbat_v, '.2f')} V")
@@ -65,11 +68,16 @@ def render(s: FlightStatus):
         line.append(f"  link {'ok' if s.link_quality is None else _num(s.link_quality, '.0f') + ' %'}")
     line.append(f"  missed {s.telemetry_missed}", style="yellow" if s.telemetry_missed else "")
     line.append(f"  height {_num(s.height_m, '.2f')} m")
-    if s.guided:
+    if not s.guided:
+        line.append("  unguided", style="dim")
+    elif s.state == "flying":        # V and d* are the flying steps' (take-off and landing fly level)
         line.append(f"  V {_num(s.value_m, '+.2f')} m  |d| {_num(s.d_deg, '.1f')} deg")
     else:
-        line.append("  unguided", style="dim")
-    line.append("  filter ON" if s.filtered else "  filter off", style="bold magenta" if s.filtered else "dim")
+        line.append("  V -  |d| -", style="dim")
+    on = s.filtered and s.state == "flying"
+    line.append("  filter ON" if on else "  filter off", style="bold magenta" if on else "dim")
+    if width is not None:
+        line.truncate(max(1, width - 1), overflow="ellipsis")
     return line
 
 
@@ -142,8 +150,9 @@ class FlightDisplay(FlightObserver):
 
     def crashed(self, app, index, xyz_m):
         where = ", ".join(_num(v, ".2f") for v in xyz_m)
-        self.event(f"CRASH at ({where}) m" + (f", episode {index}" if index is not None else ", during take-off"),
-                   "bold red")
+        during = f"episode {index}" if index is not None else \
+            "during take-off" if app.state == "takeoff" else "no episode recording"
+        self.event(f"CRASH at ({where}) m, {during}", "bold red")
 
     def episode_ended(self, app, summary):
         self.event(episode_line(summary), "bold")
@@ -153,7 +162,7 @@ class FlightDisplay(FlightObserver):
             return
         self._n += 1
         if self._n % REDRAW_EVERY == 1:
-            self.live.update(render(app.status()), refresh=True)
+            self.live.update(render(app.status(), self.console.width), refresh=True)
 
 
 class _EventLines(logging.Handler):

@@ -132,6 +132,14 @@ def test_status_line_on_a_terminal():
                               "3", "height", "0.50", "m", "V", "+0.42", "m", "|d|", "3.1", "deg", "filter", "ON"]
     assert unguided.split() == ["take-off", "episode", "2", "of", "5", "battery", "-", "V", "link", "LOST", "missed",
                                 "3", "height", "0.50", "m", "unguided", "filter", "off"]
+    # Guided but landing: no V, d* nor filter of an earlier flying step; a narrow terminal: still one line.
+    narrow = io.StringIO()
+    Console(file=narrow, force_terminal=True, width=60).print(status_line.render(status(state="landing"), 60))
+    line = re.sub(r"\x1b\[[0-9;]*m", "", narrow.getvalue()).rstrip("\n")
+    assert "\n" not in line and len(line) <= 60 and line.startswith("landing   episode 2 of 5"), line
+    wide = io.StringIO()
+    Console(file=wide, force_terminal=True, width=160).print(status_line.render(status(state="landing")))
+    assert re.sub(r"\x1b\[[0-9;]*m", "", wide.getvalue()).split()[-6:] == ["V", "-", "|d|", "-", "filter", "off"]
 
 
 def test_live_line_over_a_flight(tmp_path, sim_link):
