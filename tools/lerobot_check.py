@@ -6,9 +6,12 @@ crazy_safegil installed, `make install`):
 
     /work/lerobot-venv/bin/python tools/lerobot_check.py [--keep DIR]
 
-It records two datasets with `safegil fly --pilot scripted` over the simulated Crazyflie (the
-project's .venv), then uses only LeRobot's API on them and prints what it sees. Every check
-that fails raises; the last line says OK. Offline: HF_HUB_OFFLINE=1, nothing goes to the Hub.
+It records datasets with `safegil fly --pilot scripted` over the simulated Crazyflie (the
+project's .venv), then uses only LeRobot's API and commands on them and prints what it sees:
+`lerobot-train` with ACT and diffusion for 20 steps on a fresh recording as it is (the commands
+of docs/dataset.md, "Train with LeRobot"), load, batch, statistics, delete, split, merge and
+add_features, then `safegil data check` on what LeRobot wrote. Every check that fails raises;
+the last line says OK. Offline: HF_HUB_OFFLINE=1, nothing goes to the Hub.
 """
 from __future__ import annotations
 
@@ -16,10 +19,13 @@ import argparse
 import json
 import logging
 import os
+import re
+import shlex
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -49,6 +55,41 @@ def record(out: Path, episodes: int, seed: int, safegil: Path) -> None:
     print(f"recorded {out.name}: {proc.stdout.strip().splitlines()[-1]}")
 
 
+TRAIN_STEPS = 20
+
+
+def train_command(policy: str, root: Path, out: Path) -> list[str]:
+    """The `lerobot-train` command of docs/dataset.md ("Train with LeRobot"), as written there, with
+    this run's recording, policy and output folder put in."""
+    doc = (REPO / "docs" / "dataset.md").read_text().split("## Train with LeRobot", 1)[1]
+    block = doc.split("```sh\n", 1)[1].split("```", 1)[0].replace("\\\n", " ")
+    words = [w for w in shlex.split(block) if "=" not in w or w.startswith("--")]     # less HF_HUB_OFFLINE=1
+    assert words[0] == "lerobot-train" and f"--steps={TRAIN_STEPS}" in words and "--policy.device=cpu" in words, words
+    put = {"--dataset.repo_id": f"local/{root.name}", "--dataset.root": str(root), "--policy.type": policy,
+           "--output_dir": str(out)}
+    args = [f"{w.split('=')[0]}={put[w.split('=')[0]]}" if w.split("=")[0] in put else w for w in words[1:]]
+    return [str(Path(sys.executable).parent / "lerobot-train"), *args]
+
+
+def train(policy: str, root: Path, work: Path) -> None:
+    out = work / f"train-{policy}"
+    shutil.rmtree(out, ignore_errors=True)             # lerobot-train refuses an existing output_dir
+    cmd = train_command(policy, root, out)
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1800,
+                          env={**os.environ, "CUDA_VISIBLE_DEVICES": ""})
+    log = (proc.stdout + proc.stderr).replace("\r", "\n")
+    (work / f"train-{policy}.log").write_text(log)
+    lines = [ln for ln in log.splitlines() if ln.strip() and "orchCodec" not in ln and "Training:" not in ln]
+    steps = re.findall(r"INFO \S+ \S+ \S+ step:\d+ [^\n]*", log)     # tqdm's bar shares their lines
+    print(f"\nTRAIN {policy}: {shlex.join(['lerobot-train'] + cmd[1:])}")
+    print(f"      rc {proc.returncode} after {time.monotonic() - t0:.0f} s; log tail ({work / f'train-{policy}.log'}):")
+    for ln in (steps[-2:] + lines[-1:]) if proc.returncode == 0 else lines[-12:]:
+        print(f"        {ln[:160]}")
+    assert proc.returncode == 0, f"lerobot-train --policy.type={policy} failed"
+    assert steps and f"step:{TRAIN_STEPS} " in steps[-1], "no log line of the last step"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--safegil", type=Path, default=REPO / ".venv" / "bin" / "safegil")
@@ -67,12 +108,19 @@ def main() -> None:
     work = args.keep or Path(tempfile.mkdtemp(prefix="lerobot-check-"))
     work.mkdir(parents=True, exist_ok=True)
     print(f"lerobot {lerobot.__version__}, torch {torch.__version__}, python {sys.version.split()[0]}; work {work}")
-    for derived in ("flights-a-without-1", "flights-a-split", "merged", "merged-without-0", "legacy-0.1"):
+    for derived in ("flights-a-without-1", "flights-a-split", "merged", "merged-without-0", "legacy-0.1",
+                    "layout-2", "flights-a-added", "flights-train"):
         shutil.rmtree(work / derived, ignore_errors=True)      # LeRobot refuses to write into them
     a, b = work / "flights-a", work / "flights-b"
     for path, n, seed in ((a, 3, 0), (b, 2, 7)):
         if not path.exists():
             record(path, n, seed, args.safegil)
+
+    # --- train: LeRobot's policies on a fresh recording, unedited
+    fresh = work / "flights-train"
+    record(fresh, 2, 3, args.safegil)
+    for policy in ("act", "diffusion"):
+        train(policy, fresh, work)
 
     # --- load
     ds = LeRobotDataset(repo_id="local/flights-a", root=a)
@@ -92,7 +140,8 @@ def main() -> None:
                                          generator=torch.Generator().manual_seed(0))
     batch = next(iter(loader))
     print("\nBATCH DataLoader(batch_size=64, shuffle) with delta_timestamps action/time.firmware [0, 0.1, 0.2] s:")
-    for key in ("observation.state", "observation.tof", "action", "time.firmware", "action_is_pad", "index"):
+    for key in ("observation.state", "observation.environment_state", "action", "time.firmware", "action_is_pad",
+                "index", "flag.crashed"):
         print(f"      {key}: {tuple(batch[key].shape)} {batch[key].dtype}")
     fw = batch["time.firmware"]
     ok = ~batch["time.firmware_is_pad"]
@@ -160,7 +209,15 @@ def main() -> None:
           f"{legacy.num_frames} frames; "
           f"drone clock up to {1000 * np.abs(fw - ts).max():.0f} ms off timestamp (missed samples)")
     assert legacy.num_episodes == 3
-
+    old2 = work / "layout-2"
+    shutil.copytree(REPO / "tests" / "data" / "layout-2", old2)
+    store.migrate(old2)
+    migrated = LeRobotDataset(repo_id="local/layout-2", root=old2)
+    batch = next(iter(torch.utils.data.DataLoader(migrated, batch_size=4, num_workers=0)))
+    print(f"      a layout-2 recording (observation.tof, bool flags) after migrate: {migrated.num_frames} frames; "
+          f"batch observation.environment_state {tuple(batch['observation.environment_state'].shape)}, "
+          f"flag.filter {batch['flag.filter'].tolist()}")
+    assert "observation.tof" not in migrated.features and batch["flag.filter"].dtype == torch.float32
 
     # --- what our own checker and reader make of LeRobot's outputs
     print("\nOURS  safegil's validate() / read_frames() on LeRobot's outputs:")
@@ -171,6 +228,24 @@ def main() -> None:
         print(f"      {out.relative_to(work)}: {frames} frames read, "
               f"{'OK' if not problems else '; '.join(problems)}")
         assert not problems
+
+    # --- add a feature with LeRobot's add_features: our check reports it and passes
+    from lerobot.datasets.dataset_tools import add_features
+
+    tof = np.asarray(ds.hf_dataset.with_format(None)["observation.environment_state"], dtype=np.float32)
+    names = ds.features["observation.environment_state"]["names"]
+    entry = {"dtype": "float32", "shape": [tof.shape[1]], "names": names}
+    added = add_features(ds, {"observation.tof_copy": (tof, entry)}, output_dir=work / "flights-a-added",
+                         repo_id="local/flights-a-added")
+    print(f"\nADD   add_features(observation.tof_copy = observation.environment_state): {added.num_frames} frames, "
+          f"features {', '.join(k for k in added.features if k.startswith('observation'))}")
+    proc = subprocess.run([str(args.safegil), "data", "check", str(work / "flights-a-added")], capture_output=True,
+                          text=True, timeout=300)
+    print(f"      safegil data check {work / 'flights-a-added'} -> rc {proc.returncode}:")
+    for ln in proc.stdout.strip().splitlines():
+        print(f"        {ln}")
+    assert proc.returncode == 0 and proc.stdout.strip().endswith(": OK"), proc.stdout + proc.stderr
+    assert "extra feature 'observation.tof_copy' (added by another tool), not checked" in proc.stdout
 
     print(f"\nLeRobot warnings while reading our recordings: {warnings.seen or 'none'}")
     assert not [w for w in warnings.seen if "Unknown fields" in w]
