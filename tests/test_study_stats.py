@@ -90,4 +90,4 @@ def test_study_table_clips_a_rates_interval_to_what_a_rate_can_be():
     row = {"collision_rate_mean": 0.98, "collision_rate_lo": 0.96, "collision_rate_hi": 1.01,
            "cost_mean": 1.0, "cost_lo": -0.5, "cost_hi": 2.5}
     assert _ci(row, "collision_rate") == "0.98 [0.96, 1.00]"
-    assert _ci(row, "cost") == "1.00 [-0.50, 2.50]"        # not a rate: as computed
+    assert _ci(row, "cost") == "1.00 [0.00, 2.50]"         # a cost (a sum of distances) is never negative
