@@ -344,7 +344,9 @@ def test_guided_labels_are_the_pilots_own_command_and_the_filter_engages_below_i
     over exactly on the frames whose recorded V is below its margin, and then injects nothing."""
     from crazy_safegil.teleop.scripted import ScriptedPilot
 
-    scene, margin = load_scene("w22"), 0.25
+    # 0.15 m: at 0.25 m, with the attitude lag measured against the firmware (0.125 s), the takeover
+    # switched back and forth at the margin near the goal and the pilot never held the box (timeouts)
+    scene, margin = load_scene("w22"), 0.15
     out = tmp_path / "ds"
     # exact sensors: the pilot sees the true state, the dataset records the estimate; here they agree
     _, episodes = run_app("sim://w22?seed=5&lockstep=1&noise=0", ScriptedPilotDevice(scene, seed=5), out,
