@@ -56,3 +56,45 @@ class ProgressBar:
         if self._rich is not None:
             self._rich.stop()
             self._rich = None
+
+
+# ------------------------------------------------------------------ -q / -v
+
+QUIET, NORMAL, VERBOSE = -1, 0, 1
+
+
+def add_verbosity(parser, what: str = "progress lines", quiet: str | None = None, verbose: str | None = None) -> None:
+    """-q/--quiet and -v/--verbose, the same on every command whose output is long."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_true", help=quiet or f"no {what}: the result and errors only")
+    g.add_argument("-v", "--verbose", action="store_true",
+                   help=verbose or f"all {what} (by default a counted loop, such as epochs, prints a line per tenth)")
+
+
+def level(args) -> int:
+    return QUIET if getattr(args, "quiet", False) else VERBOSE if getattr(args, "verbose", False) else NORMAL
+
+
+class Lines:
+    """A command's progress lines at its verbosity, as the `progress(text)` callable the libraries
+    take: nothing when quiet; every line when verbose; by default every uncounted line and, of a
+    counted loop (a line per epoch), the first, the last and one per tenth (`due`)."""
+
+    def __init__(self, verbosity: int = NORMAL, stream=None, indent: str = "  "):
+        self.verbosity, self.stream, self.indent = verbosity, stream, indent
+
+    def __call__(self, text: str) -> None:
+        if self.verbosity > QUIET:
+            print(f"{self.indent}{text}", file=self.stream if self.stream is not None else sys.stderr, flush=True)
+
+    def due(self, k: int, n: int) -> bool:
+        """Whether the line of step k (1-based) of n is shown."""
+        if self.verbosity >= VERBOSE:
+            return True
+        return self.verbosity > QUIET and (k in (1, n) or k % max(1, -(-n // PLAIN_STEPS)) == 0)
+
+
+def due(progress, k: int, n: int) -> bool:
+    """Whether `progress` shows the line of step k of n: Lines says; any other callable shows all."""
+    f = getattr(progress, "due", None)
+    return bool(progress) and (f(k, n) if f is not None else True)

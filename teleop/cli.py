@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 
 from crazy_safegil import validate
 from crazy_safegil.errors import Terminated, UserError
+from crazy_safegil.progress import QUIET, VERBOSE, add_verbosity, level
 
 KNOWN_SCHEMES = ("radio://", "usb://", "udp://", "sim://", "tcp://", "serial://")
 
@@ -28,7 +30,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dmax", type=validate.arg_float(0.0, 1.0), default=0.3,
                    help="dbar ~ U(0, dmax) each step (default 0.3)")
     p.add_argument("--episodes", type=validate.arg_int(1, 100_000), default=1, help="episodes to fly and record")
-    p.add_argument("--out", required=True, help="dataset folder (new, or existing with --append)")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="dataset folder (new, or existing with --append)")
     p.add_argument("--append", action="store_true", help="add episodes to an existing dataset")
     p.add_argument("--seed", type=validate.arg_seed(), default=None,
                    help="episode k is seeded SEED + k (its dbar draws, the scripted pilot); default 0, with "
@@ -44,6 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                      "generic, or a JSON file (axes, buttons, dead band, expo)")
     p.add_argument("--view", action="store_true", help="watch live in the rerun viewer")
     p.add_argument("--hud", action="store_true", help="show the pygame HUD (the keyboard pilot always has it)")
+    add_verbosity(p, quiet="no event lines or live status line: the summary at the end only",
+                  verbose="also the INFO lines of the app and of cflib")
     p.set_defaults(func=run_fly)
 
 
@@ -70,7 +75,8 @@ def run_fly(args) -> int:
 
     # The stream of the moment (sys.stderr), not the one at set-up: the live status line redirects it
     # to print cflib's warnings above the line.
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s", handlers=[_StderrNow()])
+    logging.basicConfig(level=logging.INFO if level(args) == VERBOSE else logging.WARNING,
+                        format="%(levelname)s %(message)s", handlers=[_StderrNow()])
     scene = _scene_for(args)
     # The settings first: FlyConfig checks every number (crazy_safegil.validate) before anything is opened.
     seed = 0 if args.seed is None else args.seed
@@ -80,7 +86,8 @@ def run_fly(args) -> int:
     mapping = Mapping.load(args.mapping) if args.mapping else None
     pilot = make_pilot(args.pilot, scene, seed, mapping)
     try:
-        with status_line.for_stdout() as display:
+        # -q: no observer, as the demo's collection flies: the summary below only
+        with status_line.for_stdout() if level(args) > QUIET else contextlib.nullcontext() as display:
             session = fly(args.uri, cfg, pilot, args.out, guidance=args.guidance,
                           guidance_onboard=args.guidance_onboard, append=args.append,
                           seed_from_dataset=args.append and args.seed is None, view=args.view,

@@ -4,10 +4,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 
 from crazy_safegil import validate
+from crazy_safegil.progress import Lines, add_verbosity, level
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--device", default="cpu", help="grid solver device (cpu, cuda)")
     b.add_argument("--no-compile", action="store_true", help="run the solver eagerly (no torch.compile)")
     b.add_argument("--force", action="store_true", help="rebuild even if the directory matches")
+    add_verbosity(b, "solver and distillation lines")
     b.set_defaults(func=run_build)
     c = gsub.add_parser("check", help="re-run the agreement figures of a built model",
                         description="Recompute the value, sign and d* agreement of the network of DIR against its "
@@ -57,10 +58,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl.set_defaults(func=run_plot)
 
 
-def _progress(msg: str) -> None:
-    print(f"  {msg}", file=sys.stderr, flush=True)
-
-
 def run_build(args) -> int:
     from dataclasses import replace
 
@@ -79,7 +76,7 @@ def run_build(args) -> int:
     settings = replace(build.SOLVER, compile=not args.no_compile)
     before = _identity(args.out)
     meta = build.build(scene, args.out, cfg, dcfg, settings, args.device,
-                       _progress, force=args.force)
+                       Lines(level(args)), force=args.force)
     if before is not None and before == _identity(args.out):
         # build() left a folder of the same scene and settings as it was: nothing was solved.
         built = time.strftime("%Y-%m-%d %H:%M", time.localtime(before[-1] / 1e9))

@@ -21,6 +21,7 @@ from crazy_safegil import validate
 from crazy_safegil.errors import UserError
 from crazy_safegil.guidance.network import ValueAndGradient, ValueNet
 from crazy_safegil.guidance.runtime import push_gradient
+from crazy_safegil.progress import due
 from crazy_safegil.reach.query import ValueFunction
 
 NEAR_BOUNDARY_M = 0.5
@@ -135,7 +136,7 @@ def _train(vf: ValueFunction, dbar_max: float, cfg: DistillConfig, progress, v_t
             sched.step()
             total += float(loss.detach()) * len(idx)
         history.append(total / cfg.samples)
-        if progress:
+        if due(progress, epoch + 1, cfg.epochs):
             progress(f"distil epoch {epoch + 1}/{cfg.epochs} loss {history[-1]:.5f}")
     return net.eval(), {"train_time_s": time.perf_counter() - t0, "loss_history": history}
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 
 from crazy_safegil import validate
 from crazy_safegil.errors import UserError
+from crazy_safegil.progress import Lines, add_verbosity, level
 
 # Below this many cells an eager solve takes less than a cold compile.
 AUTO_COMPILE_CELLS = 500_000
@@ -68,7 +70,7 @@ def _run_reach(args) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    say = None if args.quiet else (lambda s: print(f"  {s}", flush=True))
+    say = Lines(level(args), sys.stdout)
     vf = compute(args.system, args.scene, grid, lv, settings, args.device, params, progress=say)
     path = io.save(args.out, vf)
     m = vf.meta
@@ -140,7 +142,7 @@ def register(subparsers) -> None:
                         "(built with the system C compiler once per machine); off: torch ops")
     p.add_argument("--dtype", default="float32", choices=("float32", "float64"), help="floating-point precision of V")
     p.add_argument("--threads", type=validate.arg_int(1, 1024), help="torch CPU threads")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_verbosity(p, "solver lines")
     p.set_defaults(func=_run_reach)
 
     q = subparsers.add_parser("reach-plot", help="plot a BRT slice with optimal-disturbance arrows",

@@ -6,6 +6,7 @@ import sys
 
 from crazy_safegil import validate
 from crazy_safegil.errors import UserError
+from crazy_safegil.progress import add_verbosity, level
 
 MAX_DEMOS = 10_000           # demonstrations per training
 MAX_GRID = 1_000            # value grid points per axis (the solver bounds the product)
@@ -52,7 +53,7 @@ def register(sub) -> None:
     p.add_argument("--rounds", type=validate.arg_int(1, 100), default=3, help="DAgger / DART rounds")
     p.add_argument("--cache-dir", default="cache/reach", help="folder where solved value functions are kept")
     p.add_argument("--no-plots", action="store_true", help="write no figures")
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_verbosity(p, "progress lines")
     p.set_defaults(func=run)
 
 
@@ -106,7 +107,7 @@ def run(args) -> int:
     from crazy_safegil.study.runner import run_study
     cfg = config_from_args(args)
     out = report.check_out(args.out or f"out/study-{cfg.system}")
-    result = run_study(cfg, quiet=args.quiet)
+    result = run_study(cfg, verbosity=level(args))
     command = "safegil " + " ".join(shlex.quote(a) for a in (getattr(args, "argv", None) or sys.argv[1:]))
     result["command"] = command
     # the results first: the illustration reruns one task, which an interrupt must not cost them

@@ -15,7 +15,6 @@ report on others (`--seed-bases`).
 from __future__ import annotations
 
 import os
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -23,6 +22,7 @@ import numpy as np
 
 from crazy_safegil.collect.safegil import check_dmax, to_numpy
 from crazy_safegil.errors import UserError
+from crazy_safegil.progress import NORMAL, QUIET, Lines
 from crazy_safegil.study import backends
 from crazy_safegil.study import values as values_mod
 from crazy_safegil.study.evaluate import evaluate
@@ -187,25 +187,24 @@ def run_task(value_path: str, cfg: StudyConfig, base: int, demos: int, seed: int
 # ------------------------------------------------------------------ the whole study
 
 class Progress:
-    """A plain-text progress line on stderr per finished task."""
+    """The study's progress lines on stderr (crazy_safegil.progress.Lines: -q none, -v a line per
+    finished task, by default a line per tenth of the tasks)."""
 
-    def __init__(self, total: int, label: str, quiet: bool = False, width: int = 30):
-        self.total, self.label, self.quiet, self.width = total, label, quiet, width
+    def __init__(self, total: int, label: str, verbosity: int = NORMAL):
+        self.total, self.label = total, label
+        self.lines = Lines(verbosity, indent=f"{label}: ")
         self.done, self.t0 = 0, time.perf_counter()
 
     def note(self, text: str) -> None:
-        if not self.quiet:
-            print(f"{self.label}: {text}", file=sys.stderr, flush=True)
+        self.lines(text)
 
     def step(self, n: int = 1) -> None:
         self.done += n
-        if self.quiet:
+        if not self.lines.due(self.done, self.total):
             return
         el = time.perf_counter() - self.t0
         eta = el / self.done * (self.total - self.done) if self.done else float("nan")
-        k = int(self.width * self.done / max(1, self.total))
-        print(f"{self.label}: [{'#' * k}{'.' * (self.width - k)}] {self.done}/{self.total} tasks, "
-              f"{el:.0f} s elapsed, ETA {eta:.0f} s", file=sys.stderr, flush=True)
+        self.lines(f"{self.done}/{self.total} tasks, {el:.0f} s elapsed, ETA {eta:.0f} s")
 
 
 def tasks_of(cfg: StudyConfig) -> list[tuple]:
@@ -224,11 +223,11 @@ def _task(value_path, cfg, *args):
     return run_task(value_path, cfg, *args)
 
 
-def run_study(cfg: StudyConfig, quiet: bool = False) -> dict:
+def run_study(cfg: StudyConfig, quiet: bool = False, verbosity: int | None = None) -> dict:
     cfg.check()
     t_start = time.perf_counter()
     dmax_all = [cfg.dmax] + list(cfg.ablate)
-    prog = Progress(1, f"study {cfg.system}", quiet)
+    prog = Progress(1, f"study {cfg.system}", verbosity if verbosity is not None else QUIET if quiet else NORMAL)
     if cfg.value_file:
         values_mod.check_value_file(cfg.value_file, cfg.system, dmax_all)
         value_path, vspec = str(cfg.value_file), {"file": str(cfg.value_file)}

@@ -42,7 +42,7 @@ def register(subparsers) -> None:
                    help="leave out episodes whose telemetry gaps exceed the thresholds (`safegil data check` "
                         "lists them; episodes recorded before gaps were counted are kept)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing RUN_DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar: the result and errors only")
     p.set_defaults(func=run)
 
 
