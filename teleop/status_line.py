@@ -32,8 +32,9 @@ _STATE_STYLE = {"idle": "dim", "takeoff": "yellow", "flying": "bold green", "lan
 
 def episode_line(e: EpisodeSummary) -> str:
     """An episode as the session reports it: at its end and in the summary."""
-    return (f"episode {e.index}: {e.outcome}, {e.frames} steps, closest approach {e.min_clearance_m:.3f} m, "
-            f"mean V {e.mean_value_m:.3f} m")
+    # V exists only where a value model ran (guided, or V recorded); "nan m" told the pilot nothing
+    value = f", mean V {e.mean_value_m:.3f} m" if math.isfinite(e.mean_value_m) else ""
+    return f"episode {e.index}: {e.outcome}, {e.frames} steps, closest approach {e.min_clearance_m:.3f} m{value}"
 
 
 def loop_line(stats: LoopStats) -> str | None:

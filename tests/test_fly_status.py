@@ -159,3 +159,12 @@ def test_live_line_over_a_flight(tmp_path, sim_link):
     assert re.search(r"flying +episode 1 of 1 +battery [34]\.\d\d V +link ok +missed \d+ +height 0\.[3-6]\d m "
                      r"+unguided +filter off", text), text[-1500:]
     assert "episode 0: timeout, 100 steps" in text and "landed" in text
+
+
+def test_an_episode_without_v_says_nothing_of_v():
+    from crazy_safegil.teleop.app import EpisodeSummary
+    from crazy_safegil.teleop.status_line import episode_line
+
+    unguided = episode_line(EpisodeSummary(0, "goal", 884, 0.299, float("nan")))
+    assert unguided == "episode 0: goal, 884 steps, closest approach 0.299 m"        # was "mean V nan m"
+    assert episode_line(EpisodeSummary(1, "crash", 12, 0.0, 0.25)).endswith("mean V 0.250 m")
