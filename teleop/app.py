@@ -189,6 +189,10 @@ class FlightObserver:
     Called on the loop's thread: an observer returns at once. This one ignores everything (the
     demo's collection flies quiet)."""
 
+    def ready(self, app: "TeleopApp") -> None:
+        """The link is up and telemetry flows: the pilot's sticks and buttons count from now (a
+        button pressed while cflib was still connecting went nowhere)."""
+
     def state_changed(self, app: "TeleopApp", state: str, why: str | None) -> None:
         """take-off, flying, landing (why: goal, timeout, land, SIGINT, ...), idle."""
 
@@ -274,6 +278,7 @@ class TeleopApp:
         if not self.tel.wait_newer(None, 2.0):
             self.tel.stop()
             raise LinkError("no telemetry from the Crazyflie within 2 s")
+        self._tell("ready")
         failure: BaseException | None = None
         # The recorder thread commits episodes in Python (teleop/recorder.py): hand the GIL back to
         # the loop within 0.5 ms of its asking, not CPython's 5 ms.
@@ -638,9 +643,9 @@ class TeleopApp:
         """The observer's `event`; a display that fails is dropped (logged once), the flight goes on."""
         try:
             getattr(self.observer, event)(self, *args)
-        except Exception:  # noqa: BLE001 - showing the flight must never end it (nor a landing)
-            log.exception("the flight display failed: flying on without it")
+        except Exception as exc:  # noqa: BLE001 - showing the flight must never end it (nor a landing)
             self.observer = FlightObserver()
+            log.warning("the flight display failed (%s: %s): flying on without it", type(exc).__name__, exc)
 
     def status(self) -> FlightStatus:
         """The latest step as the status line shows it (asked by the observer, not every step)."""

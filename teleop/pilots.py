@@ -72,6 +72,11 @@ class GamepadPilot:
     name = "gamepad"
     autonomous = False
 
+    @property
+    def ready_hint(self) -> str:
+        """What the pilot does first, for the session's "ready" line."""
+        return f"press button {self.mapping.buttons['takeoff']} of the pad to take off"
+
     def __init__(self, mapping: Mapping = Mapping()):
         import pygame
 
@@ -141,6 +146,7 @@ class KeyboardPilot:
     name = "keyboard"
     autonomous = False
     connected = True
+    ready_hint = "press T in the HUD window to take off"
 
     def __init__(self, mapping: Mapping = Mapping(), lean: float = 0.6):
         import pygame
@@ -181,6 +187,7 @@ class ScriptedPilotDevice:
     name = "scripted"
     autonomous = True
     connected = True
+    ready_hint = "the scripted pilot takes off"
 
     def __init__(self, scene: Scene, seed: int = 0, style: PilotStyle = PilotStyle()):
         self.scene, self.seed, self.style = scene, seed, style

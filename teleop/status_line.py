@@ -146,6 +146,12 @@ class FlightDisplay(FlightObserver):
         elif state == "idle" and before == "landing":
             self.event("landed")
 
+    def ready(self, app):
+        vbat = app.status().vbat_v
+        battery = f", battery {vbat:.2f} V" if math.isfinite(vbat) else ""
+        hint = getattr(app.pilot, "ready_hint", "")
+        self.event(f"ready: connected, telemetry flowing{battery}" + (f"; {hint}" if hint else ""), "green")
+
     def episode_started(self, app, index, seed):
         self.event(f"episode {index}: started ({len(app.episodes) + 1} of {app.cfg.episodes}, seed {seed})")
 
@@ -179,6 +185,13 @@ class _EventLines(logging.Handler):
             if record.exc_info:
                 text += " (" + logging.Formatter().formatException(record.exc_info).splitlines()[-1] + ")"
             self.display.event(f"{record.levelname.lower()}: {text}", "yellow")
+        except OSError:
+            # The display's stream is gone (a closed pipe: `safegil fly ... | head`): the warning
+            # goes to stderr as one line, not logging's traceback of the failed write.
+            try:
+                print(f"{record.levelname.lower()}: {record.getMessage()}", file=sys.stderr, flush=True)
+            except OSError:
+                pass
         except Exception:  # noqa: BLE001 - logging's own rule: a failing handler reports, never raises
             self.handleError(record)
 

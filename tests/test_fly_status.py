@@ -41,6 +41,8 @@ def test_each_episode_is_reported_when_it_ends(tmp_path, sim_link, capsys):
     events = event_lines(out)
     first_end = next(i for i, e in enumerate(events) if e.startswith("episode 0: timeout, 50 steps"))
     second_start = events.index("episode 1: started (2 of 2, seed 1)")
+    # the pilot is told when its input counts: a button pressed while cflib connected went nowhere
+    assert events[0].startswith("ready: connected, telemetry flowing") and "takes off" in events[0]
     assert events.index("take-off (episode 1 of 2)") < events.index("episode 0: started (1 of 2, seed 0)") \
         < first_end < events.index("landing (timeout)") < events.index("landed") < second_start
     assert "battery" not in out                # not a terminal: no status line
