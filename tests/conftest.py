@@ -43,6 +43,29 @@ def udp_sim():
         server.stop()
 
 
+@pytest.fixture
+def pads():
+    """make(kind) -> a virtual SDL pad (tests/sdl_pad.py, not yet plugged); all are unplugged after
+    the test, and no event is left over for the next."""
+    import pygame
+    from sdl_pad import VirtualPad
+
+    from crazy_safegil.teleop.pilots import init_pygame
+
+    init_pygame()
+    pygame.event.get()
+    made = []
+
+    def make(kind):
+        made.append(VirtualPad(kind))
+        return made[-1]
+
+    yield make
+    for pad in made:
+        pad.unplug()
+    pygame.event.get()
+
+
 @pytest.fixture(scope="session")
 def coarse_guidance(tmp_path_factory):
     """A coarse guidance model of w22 (seconds to build), shared by the guidance and teleop tests."""

@@ -4,28 +4,11 @@ from __future__ import annotations
 
 import pygame
 import pytest
-from sdl_pad import PADS, VirtualPad
+from sdl_pad import PADS
 
 from crazy_safegil.errors import UserError
-from crazy_safegil.teleop.pilots import GamepadPilot, init_pygame
+from crazy_safegil.teleop.pilots import GamepadPilot
 from crazy_safegil.teleop.sticks import Mapping, shape_axis
-
-
-@pytest.fixture
-def pads():
-    init_pygame()
-    pygame.event.get()                               # nothing left over from another test
-    made = []
-
-    def make(kind):
-        pad = VirtualPad(kind)
-        made.append(pad)
-        return pad
-
-    yield make
-    for pad in made:
-        pad.unplug()
-    pygame.event.get()
 
 
 def poll(pilot, steps=2):

@@ -7,30 +7,13 @@ import json
 
 import pygame
 import pytest
-from sdl_pad import PADS, VirtualPad
+from sdl_pad import PADS
 
 from crazy_safegil import cli
 from crazy_safegil.errors import UserError
 from crazy_safegil.teleop import pad_setup
-from crazy_safegil.teleop.pilots import GamepadPilot, init_pygame
+from crazy_safegil.teleop.pilots import GamepadPilot
 from crazy_safegil.teleop.sticks import Mapping
-
-
-@pytest.fixture
-def pads():
-    init_pygame()
-    pygame.event.get()
-    made = []
-
-    def make(kind):
-        pad = VirtualPad(kind)
-        made.append(pad)
-        return pad
-
-    yield make
-    for pad in made:
-        pad.unplug()
-    pygame.event.get()
 
 
 def test_the_axis_that_moved_most_from_rest():
