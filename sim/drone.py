@@ -165,6 +165,15 @@ class SimulatedCrazyflie(FirmwareHooks):
             now = self.fw.time_ms if self.lockstep else time.monotonic() * 1000
             self._link_down_until_ms = now + duration_s * 1000.0
 
+    def install_app(self, app) -> None:
+        """Run an onboard app (onboard.OnboardApp) as if it had been flashed: it flies as `Firmware.set_app`
+        makes it, and its parameters join the table (params.py). Do it before a client connects."""
+        with self.lock:
+            if self.services.blocks or self.fw.app is not None:
+                raise RuntimeError("install one app, before a client connects (its TOCs change)")
+            self.fw.set_app(app)
+            self.services.set_tables(logvars.build(self), params.build(self, self.param_store))
+
     def install_controller(self, controller) -> None:
         """Run an out-of-tree controller stage on board (firmware.OnboardController), its log variables
         and parameters in the tables (logvars.py, params.py), as if it had been flashed: do it before a

@@ -42,6 +42,11 @@ class OnboardApp:
     def step(self, inputs: AppInputs) -> AppCommand | tuple | None:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def params(self) -> list:
+        """The app's own parameters (sim.services ParamVar), which sim/params.py adds to the drone's
+        table when the app is installed as flashed (`SimulatedCrazyflie.install_app`); none by default."""
+        return []
+
 
 class Setpoints(NamedTuple):
     """The attitude setpoints of N drones in the simulator's internal sense (course/frames.py)."""

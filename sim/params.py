@@ -168,6 +168,8 @@ def build(drone: "SimulatedCrazyflie", store: ParamStore) -> list[ParamVar]:
     ]
     if fw.controller is not None:           # a flashed out-of-tree controller stage's own group
         out += fw.controller.params()
+    if fw.app is not None and hasattr(fw.app, "params"):     # a flashed app's own group
+        out += fw.app.params()
     return out
 
 

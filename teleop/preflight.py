@@ -6,6 +6,9 @@ connects once, reads the parameters and logs one second of the drone standing st
 all. The drone is only read: nothing is flashed, armed or commanded (a sim:// drone carries the
 on-board guidance only if a session or a test installed it, as on a real drone only a flash does).
 
+With --policy C_DIR, the app must carry that exported policy: its safegil.layout (the input layout
+id of policy.h) and safegil.inputs are the folder's.
+
 Thresholds (module constants, stated in docs/teleop.md "Preflight"): battery TAKEOFF_VBAT_V at rest;
 the Flow deck's range.zrange at most STANDING_ZRANGE_MAX_MM (the drone stands on the floor); every
 ToF zone within TOF_RANGE_MM and the sensor ranging (tofrow.state, where the firmware logs it);
@@ -193,6 +196,40 @@ def check_app(cf, scene, guidance_onboard=None) -> Check:
     return Check("app", True, f"on-board guidance for '{scene.name}' (0x{got_scene:08x}), layout 0x{got_layout:08x}")
 
 
+def policy_fix(uri: str, policy_c) -> str:
+    return (f"build the firmware with the policy of {policy_c} and flash it: `safegil export RUN --c {policy_c}` "
+            f"(if it is not that run's), `tools/build_firmware.sh CRAZYFLIE_BASE {policy_c}`, "
+            f"`safegil flash firmware_policy/build/cf2.bin --uri {uri}` (docs/onboard_policy.md)")
+
+
+def policy_identity(policy_c):
+    """(the identity of the exported policy folder: observation.policy_c_identity, or None; the Check
+    that says why it cannot be read, or None)."""
+    from crazy_safegil.dataset.observation import policy_c_identity
+
+    try:
+        return policy_c_identity(policy_c), None
+    except UserError as exc:
+        return None, Check("policy", False, f"{policy_c} is not a policy export", str(exc))
+
+
+def check_policy(cf, uri: str, policy_c, want: dict) -> Check:
+    """The SAFE-GIL app carries the policy the pilot means to fly: the drone's safegil.layout (the
+    policy's input layout id, POLICY_INPUT_LAYOUT of policy.h) and safegil.inputs are the exported
+    folder's (`want`: policy_identity)."""
+    layout, inputs = _param(cf, "safegil.layout"), _param(cf, "safegil.inputs")
+    mine = f"layout 0x{want['layout']:08x}, {want['inputs']} inputs"
+    if layout is None:
+        what = "a SAFE-GIL app built before safegil.layout" if _param(cf, "safegil.enable") is not None else \
+            "no SAFE-GIL policy app on board"
+        return Check("policy", False, f"{what} ({policy_c}: {mine})", policy_fix(uri, policy_c))
+    got = f"layout 0x{int(layout):08x}, {int(inputs) if inputs is not None else '?'} inputs"
+    if int(layout) != want["layout"] or (inputs is not None and int(inputs) != want["inputs"]):
+        return Check("policy", False, f"another policy on board ({got}; {policy_c}: {mine})",
+                     policy_fix(uri, policy_c))
+    return Check("policy", True, f"the policy of {policy_c} on board ({got})")
+
+
 def sample(cf, seconds: float = SAMPLE_S, period_ms: int = SAMPLE_PERIOD_MS, timeout_s: float = 3.0) -> dict:
     """Every variable of SAMPLED the drone logs, as lists of values over `seconds`; a variable the
     log TOC lacks is absent. Bounded: at most seconds + timeout_s."""
@@ -326,9 +363,10 @@ def scene_for(uri: str, scene_name: str | None):
     return load_scene(scene_name)
 
 
-def run(uri: str, scene=None, *, guidance=None, guidance_onboard=None, pilot: str | None = None,
+def run(uri: str, scene=None, *, guidance=None, guidance_onboard=None, policy=None, pilot: str | None = None,
         mapping: str | None = None, connect_timeout_s: float = 10.0, seconds: float = SAMPLE_S) -> list[Check]:
-    """Every check, in the order a pilot would fix them. scene: a Scene (default: the sim:// URI's)."""
+    """Every check, in the order a pilot would fix them. scene: a Scene (default: the sim:// URI's).
+    policy: an exported policy C folder whose policy the drone's app must carry."""
     import cflib.crtp
 
     from crazy_safegil.sim import link
@@ -344,7 +382,8 @@ def run(uri: str, scene=None, *, guidance=None, guidance_onboard=None, pilot: st
         checks.append(radio)
     cflib.crtp.init_drivers()
     link.register()
-    drone_checks = ("firmware", "app", "flow deck", "tof", "battery", "level")
+    want, bad_policy = policy_identity(policy) if policy is not None else (None, None)
+    drone_checks = ("firmware", "app", *(("policy",) if want else ()), "flow deck", "tof", "battery", "level")
     if radio is not None and not radio.ok:
         checks += [Check(n, None, "not checked: no radio") for n in ("radio link", *drone_checks)]
     else:
@@ -357,11 +396,13 @@ def run(uri: str, scene=None, *, guidance=None, guidance_onboard=None, pilot: st
                 cf = scf.cf
                 checks.append(check_firmware(cf))
                 checks.append(check_app(cf, scene, guidance_onboard))
+                if want is not None:
+                    checks.append(check_policy(cf, uri, policy, want))
                 s = sample(cf, seconds)
                 checks += [check_flow_deck(cf, s), check_tof(s), check_battery(s), check_level_still(s)]
             finally:
                 scf.close_link()
-    for c in (check_guidance(scene, guidance, guidance_onboard), check_pad(pilot, mapping)):
+    for c in (bad_policy, check_guidance(scene, guidance, guidance_onboard), check_pad(pilot, mapping)):
         if c is not None:
             checks.append(c)
     return checks

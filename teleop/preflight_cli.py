@@ -11,7 +11,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("preflight", help="check a Crazyflie before a flight: radio, firmware, app, decks, battery, pad",
                        description="Connect, read the drone's parameters, log one second of it standing still and "
                                    "print one line per check (PASS/FAIL, the measured value, the fix for a FAIL): "
-                                   "radio (radio://) or link, firmware, the SAFE-GIL app's on-board guidance, Flow "
+                                   "radio (radio://) or link, firmware, the SAFE-GIL app's on-board guidance and "
+                                   "policy, Flow "
                                    "deck, ToF row, battery, level and still, the guidance folder and the pad. "
                                    "Nothing is flashed or commanded. Exit status 0 only when every check passes.")
     p.add_argument("uri", help="radio://0/80/2M/E7E7E7E7E7, udp://127.0.0.1:19850 or sim://w22?...")
@@ -21,6 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--guidance-onboard", metavar="C_DIR",
                    help="the on-board guidance to fly (`safegil guidance export --c C_DIR`): the folder is checked "
                         "for the course, and the drone's app must carry the same (safeguide.scene, safeguide.layout)")
+    p.add_argument("--policy", metavar="C_DIR",
+                   help="the exported policy to fly (`safegil export RUN --c C_DIR`): the drone's app must carry it "
+                        "(safegil.layout, safegil.inputs)")
     p.add_argument("--pilot", choices=("gamepad", "keyboard", "scripted"),
                    help="who will fly; gamepad also checks that a pad is connected and fits the mapping")
     p.add_argument("--mapping", help="gamepad mapping to check: xbox, ps, generic or a JSON file (default: xbox "
@@ -42,6 +46,6 @@ def run_preflight(args) -> int:
         raise UserError(bad)
     scene = preflight.scene_for(args.uri, args.scene)
     checks = preflight.run(args.uri, scene, guidance=args.guidance, guidance_onboard=args.guidance_onboard,
-                           pilot=args.pilot, mapping=args.mapping, connect_timeout_s=args.timeout)
+                           policy=args.policy, pilot=args.pilot, mapping=args.mapping, connect_timeout_s=args.timeout)
     print(preflight.report(checks), flush=True)
     return 0 if preflight.passed(checks) else 1

@@ -136,3 +136,31 @@ def test_policy_and_guidance_of_different_layouts_are_refused(arm_gcc, tmp_path)
                         f"GUIDANCE_C={tmp_path / 'nope'}"], capture_output=True, text=True)
     errors = [ln for ln in r.stderr.splitlines() if "***" in ln]
     assert len(errors) == 1 and "guidance.h missing: run `safegil guidance export" in errors[0]
+
+
+def _param_group(c_text: str, group: str) -> dict:
+    """name -> (type flags, variable) of a PARAM_GROUP in a C source."""
+    body = re.search(rf"PARAM_GROUP_START\({group}\)(.*?)PARAM_GROUP_STOP\({group}\)", c_text, re.S).group(1)
+    return {m.group(2): (m.group(1).replace(" ", ""), m.group(3))
+            for m in re.finditer(r"PARAM_ADD\(([^,]+),\s*(\w+),\s*&(\w+)\)", body)}
+
+
+def test_the_app_declares_its_policys_layout_and_the_simulated_app_exposes_the_same(tmp_path):
+    from crazy_safegil.dataset.observation import input_layout_id, policy_c_identity
+    from crazy_safegil.export.onboard import OnboardPolicyApp
+    from crazy_safegil.sim.crtp import UINT8, UINT32
+
+    text = (APP / "src" / "policy_app.c").read_text()
+    group = _param_group(text, "safegil")
+    assert group["layout"][0] == "PARAM_UINT32|PARAM_RONLY" and group["inputs"][0] == "PARAM_UINT8|PARAM_RONLY"
+    assert re.search(rf"static uint32_t {group['layout'][1]} = POLICY_INPUT_LAYOUT;", text)
+    assert re.search(rf"static uint8_t {group['inputs'][1]} = POLICY_INPUT_DIM;", text)
+    c_dir = policy_c(tmp_path / "policy_c")
+    want = policy_c_identity(c_dir)
+    assert want == {"layout": input_layout_id(DEFAULT_FEATURES), "inputs": len(DEFAULT_FEATURES)}
+    # The simulated app: the same group, its values from the compiled C.
+    sim = {p.name: p for p in OnboardPolicyApp(c_dir, 0.5).params()}
+    assert set(sim) <= set(group)
+    for name, vtype in (("layout", UINT32), ("inputs", UINT8)):
+        assert sim[name].type is vtype and sim[name].write is None and sim[name].read() == want[name]
+    assert sim["enable"].default == 0 and sim["enable"].write is not None

@@ -1,7 +1,7 @@
 """`safegil preflight`: one line per check against the simulator, each injected fault (no Flow deck, no
-or another on-board guidance, a low battery, no simulator on the port) failing exactly its own line
-with its fix, and the simulator's fault options (sim:// flowdeck= / battery=, `safegil sim
---no-flow-deck --battery-v`)."""
+or another on-board guidance, no or another policy app, a low battery, no pad, no simulator on the
+port) failing exactly its own line with its fix, and the simulator's fault options (sim:// flowdeck= /
+battery=, `safegil sim --no-flow-deck --battery-v`)."""
 from __future__ import annotations
 
 import os
@@ -9,12 +9,21 @@ import subprocess
 import sys
 import time
 
+import pygame
 import pytest
+import torch
 from cfutil import free_udp_port
+from sdl_pad import VirtualPad
 
+from crazy_safegil import cli
+from crazy_safegil.dataset.observation import DEFAULT_FEATURES, parse_features
+from crazy_safegil.export import onboard as policy_app
 from crazy_safegil.export.guidance_c import export_guidance
+from crazy_safegil.export.writer import export_model
 from crazy_safegil.guidance.onboard import attach
 from crazy_safegil.teleop import preflight
+from crazy_safegil.teleop.pilots import init_pygame
+from crazy_safegil.train.policy import PolicyMLP
 
 SAFEGIL = [sys.executable, "-m", "crazy_safegil.cli"]
 
@@ -26,8 +35,38 @@ def guidance_c(coarse_guidance, tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def policies(tmp_path_factory):
+    """Two exported policy C folders of different input layouts: the default features and y,vx,vy,tof."""
+    out = tmp_path_factory.mktemp("preflight_policy")
+    torch.manual_seed(0)
+    for name, features in (("default", DEFAULT_FEATURES), ("other", parse_features("y,vx,vy,tof"))):
+        export_model(PolicyMLP(len(features), (8,)).eval(), features, None, out / name)
+    return out / "default", out / "other"
+
+
 def failed(checks):
     return [c for c in checks if c.ok is False]
+
+
+def test_the_policy_on_board_passes_and_another_or_none_fails_its_own_line(sim_link, policies, capsys):
+    mine, other = policies
+    uri = "sim://w22?id=preflight-policy"
+    policy_app.attach(sim_link.get_drone(uri), mine)      # what flashing the firmware with that policy does
+    checks = preflight.run(uri, policy=mine)
+    assert preflight.passed(checks), preflight.report(checks)
+    assert [c.name for c in checks][:4] == ["link", "firmware", "app", "policy"]
+    assert f"the policy of {mine} on board" in checks[3].value and f"{len(DEFAULT_FEATURES)} inputs" in checks[3].value
+    checks = preflight.run(uri, policy=other)           # the drone carries another input layout
+    bad = failed(checks)
+    assert [c.name for c in bad] == ["policy"], preflight.report(checks)
+    assert "another policy on board" in bad[0].value
+    assert f"safegil export RUN --c {other}" in bad[0].fix and f"tools/build_firmware.sh CRAZYFLIE_BASE {other}" \
+        in bad[0].fix
+    # A drone without the app, through the command: exit 1, one FAIL line.
+    assert cli.main(["preflight", "sim://w22?id=preflight-noapp", "--policy", str(mine)]) == 1
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("FAIL")]
+    assert len(lines) == 1 and lines[0].startswith("FAIL  policy") and "no SAFE-GIL policy app on board" in lines[0]
 
 
 def test_a_sim_drone_carrying_its_guidance_passes(sim_link, guidance_c):
@@ -93,3 +132,40 @@ def test_the_command_exits_0_only_when_all_pass_and_the_udp_sim_takes_the_faults
     assert bad.returncode == 1, bad.stdout + bad.stderr
     assert len(lines) == 2 and lines[0].startswith("FAIL  flow deck") and "deck.bcFlow2 = 0" in lines[0]
     assert lines[1].startswith("FAIL  battery") and "3.3" in lines[1] and "charge" in lines[1]
+
+
+@pytest.fixture
+def pad():
+    init_pygame()
+    pygame.event.get()                               # nothing left over from another test
+    made = []
+
+    def make(kind):
+        made.append(VirtualPad(kind).plug())
+        return made[-1]
+
+    yield make
+    for p in made:
+        p.unplug()
+    pygame.event.get()
+
+
+def test_the_pad_check_passes_with_a_pad_of_the_mapping_and_fails_without_one(sim_link, pad):
+    uri = "sim://w22?id=preflight-pad"
+    pad("xbox")
+    checks = preflight.run(uri, pilot="gamepad", mapping="xbox")
+    assert preflight.passed(checks), preflight.report(checks)
+    assert checks[-1].name == "pad" and "Xbox 360 Controller (6 axes, 11 buttons), mapping xbox" in checks[-1].value
+
+
+def test_the_pad_check_fails_a_pad_without_the_mappings_axes(pad):
+    pad("generic")                                   # 4 axes: the xbox mapping's pitch is axis 4
+    c = preflight.check_pad("gamepad", "xbox")
+    assert c.ok is False and "(4 axes, 12 buttons)" in c.value and "`safegil pad`" in c.fix
+
+
+def test_the_pad_check_fails_one_line_without_a_pad(sim_link, pad):
+    checks = preflight.run("sim://w22?id=preflight-nopad", pilot="gamepad", mapping="xbox")
+    bad = failed(checks)
+    assert [c.name for c in bad] == ["pad"], preflight.report(checks)
+    assert "no pad" in bad[0].value and "no gamepad found" in bad[0].fix

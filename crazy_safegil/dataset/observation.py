@@ -42,6 +42,10 @@ forward, positive roll = towards -y), the dataset's ``action`` column.
 """
 from __future__ import annotations
 
+import re
+import zlib
+from pathlib import Path
+
 import numpy as np
 
 from crazy_safegil.course import frames
@@ -107,6 +111,33 @@ def parse_features(spec: str | list | tuple | None) -> tuple[str, ...]:
 
 def source_index(features) -> list[int]:
     return [SOURCES.index(f) for f in features]
+
+
+def input_layout_id(features) -> int:
+    """CRC-32 of a policy's input layout: the log variables its app reads (stateEstimate, tofrow),
+    the sources built from them and the features, in order. The generated policy.h states it
+    (POLICY_INPUT_LAYOUT), the firmware app exposes it (parameter safegil.layout), so a drone
+    carrying another policy's inputs is told from the one a pilot means to fly (`safegil preflight
+    --policy`)."""
+    text = ";".join((",".join(frames.STATE_LOG_VARS + frames.TOF_LOG_VARS), ",".join(SOURCES),
+                     ",".join(parse_features(list(features)))))
+    return zlib.crc32(text.encode()) & 0xFFFFFFFF
+
+
+def policy_c_identity(c_dir) -> dict:
+    """What an exported policy C folder (`safegil export RUN --c DIR`) was made for, read from its
+    policy.h: {'layout': POLICY_INPUT_LAYOUT, 'inputs': POLICY_INPUT_DIM}. UserError when the folder
+    has no policy.h or an export of an older version (no layout)."""
+    h = Path(c_dir) / "policy.h"
+    if not h.is_file():
+        raise UserError(f"{c_dir} has no policy.h: write it with `safegil export RUN --c {c_dir}`")
+    text = h.read_text(errors="replace")
+    layout = re.search(r"^#define POLICY_INPUT_LAYOUT 0x([0-9a-f]{8})u$", text, re.M)
+    inputs = re.search(r"^#define POLICY_INPUT_DIM (\d+)$", text, re.M)
+    if layout is None or inputs is None:
+        raise UserError(f"{h} states no POLICY_INPUT_LAYOUT (exported by an older safegil): re-export it with "
+                        f"`safegil export RUN --c {c_dir}`")
+    return {"layout": int(layout.group(1), 16), "inputs": int(inputs.group(1))}
 
 
 def raw_from_dataset(state: np.ndarray, tof_m: np.ndarray, episode: np.ndarray | None = None) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 from crazy_safegil.course.body import MAX_TILT_DEG
 from crazy_safegil.course.frames import STATE_LOG_VARS, TOF_LOG_VARS, tof_zone_angles_rad
 from crazy_safegil.dataset import tofmemory
-from crazy_safegil.dataset.observation import SOURCE_DOC, SOURCES, STATE_DIM, TOF_MAX_M, TOF_ZONES
+from crazy_safegil.dataset.observation import SOURCE_DOC, SOURCES, STATE_DIM, TOF_MAX_M, TOF_ZONES, input_layout_id
 from crazy_safegil.export import ExportError
 from crazy_safegil.export.cmlp import c_array, c_float, describe, forward_source, header_block, weights_file
 from crazy_safegil.export.fold import FoldedPolicy
@@ -69,7 +69,9 @@ def _header(p: FoldedPolicy) -> str:
  * policy_features() builds in[] from what an onboard app reads: stateEstimate.x, y, z, vx, vy,
  * vz, roll, pitch, yaw in the firmware's log convention (pitch positive = nose up; it is
  * negated into the user sense) and the ToF row tofrow.d0..d7 in mm (d0 leftmost; converted
- * to m and clipped to [0, {TOF_MAX_M:g}]). POLICY_STATE_LAYOUT identifies that layout.
+ * to m and clipped to [0, {TOF_MAX_M:g}]). POLICY_STATE_LAYOUT identifies that layout;
+ * POLICY_INPUT_LAYOUT identifies in[] (those logs, the sources and the features above, in order:
+ * crazy_safegil.dataset.observation.input_layout_id), which the app exposes as safegil.layout.
  * When an input reads it (POLICY_USES_MEMORY), it also advances the ToF memory
  * (crazy_safegil.dataset.tofmemory): every POLICY_MEMORY_EVERY-th
  * call it stores the row's hits as world points, keeps the last POLICY_MEMORY_SLOTS rows
@@ -95,6 +97,7 @@ def _header(p: FoldedPolicy) -> str:
 #define POLICY_STATE_DIM {STATE_DIM}
 #define POLICY_TOF_ZONES {TOF_ZONES}
 #define POLICY_STATE_LAYOUT 0x{state_layout_id():08x}u
+#define POLICY_INPUT_LAYOUT 0x{input_layout_id(p.features):08x}u
 #define POLICY_TOF_MAX_M {c_float(TOF_MAX_M)}
 #define POLICY_ANGLE_LIMIT_DEG {c_float(ANGLE_LIMIT_DEG)}
 

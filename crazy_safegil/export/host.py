@@ -24,6 +24,11 @@ C_FILES = ("policy.h", "policy_weights.c", "policy.c")
 # Host-only: loops over many drones so that one ctypes call serves a whole batch.
 SHIM = r"""#include "policy.h"
 
+#ifndef POLICY_INPUT_LAYOUT
+#define POLICY_INPUT_LAYOUT 0u          /* exported before the layout id: matches no drone's safegil.layout */
+#endif
+
+uint32_t policy_input_layout(void);
 void policy_forward_batch(int n, const float *in, float *out);
 int policy_memory_bytes(void);
 void policy_memory_reset_batch(int n, policy_memory_t *mem);
@@ -36,6 +41,12 @@ void policy_forward_batch(int n, const float *in, float *out)
     for (k = 0; k < n; ++k) {
         policy_forward(in + k * POLICY_INPUT_DIM, out + k * POLICY_OUTPUT_DIM);
     }
+}
+
+/* what the firmware app exposes as safegil.layout */
+uint32_t policy_input_layout(void)
+{
+    return POLICY_INPUT_LAYOUT;
 }
 
 int policy_memory_bytes(void)
@@ -112,6 +123,9 @@ class CPolicy:
         self.lib.policy_memory_reset_batch.argtypes = [ctypes.c_int, u8p]
         self.lib.policy_memory_reset_batch.restype = None
         self._memory_bytes = int(self.lib.policy_memory_bytes())
+        self.lib.policy_input_layout.argtypes = []
+        self.lib.policy_input_layout.restype = ctypes.c_uint32
+        self.layout = int(self.lib.policy_input_layout())   # POLICY_INPUT_LAYOUT, as compiled (0: an older export)
         # for PolicySet's dispatcher: the batch entry point as a plain C function pointer
         self.command_batch_ptr = ctypes.cast(self.lib.policy_command_batch, ctypes.c_void_p).value
         self.memory, self._n = None, 0  # the ToF memory of each drone (policy_memory_t), set by reset()

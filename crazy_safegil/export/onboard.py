@@ -27,9 +27,12 @@ from crazy_safegil.course.frames import STATE_DIM
 from crazy_safegil.dataset.observation import raw_from_log, source_index
 from crazy_safegil.dataset.tofmemory import ToFMemory
 from crazy_safegil.export.host import CPolicy, PolicySet
+from crazy_safegil.sim.crtp import UINT8, UINT32
 from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp
+from crazy_safegil.sim.services import ParamVar
 
 DEFAULT_MAX_ANGLE_DEG = 15.0
+PARAM_GROUP = "safegil"          # firmware_policy/src/policy_app.c's parameter group
 
 
 class OnboardPolicyApp(OnboardApp):
@@ -54,6 +57,17 @@ class OnboardPolicyApp(OnboardApp):
         self.steps += 1
         self.fallbacks += valid.size - int(np.count_nonzero(valid))
         return AppCommand(roll.astype(np.float64), wire_pitch.astype(np.float64), self.z_m, valid)
+
+    def params(self) -> list[ParamVar]:
+        """policy_app.c's group safegil: enable (0: the radio flies), and read-only, from the compiled
+        C, layout (POLICY_INPUT_LAYOUT) and inputs (POLICY_INPUT_DIM). The app's maxAngle and height
+        are this object's max_angle_deg and z_m, not parameters."""
+        def set_enable(v):
+            self.enabled = int(v) != 0
+
+        return [ParamVar(PARAM_GROUP, "enable", UINT8, lambda: int(self.enabled), set_enable, default=0),
+                ParamVar(PARAM_GROUP, "layout", UINT32, lambda: self.policy.layout),
+                ParamVar(PARAM_GROUP, "inputs", UINT8, lambda: self.policy.n_in)]
 
 
 class PolicyAppGroup:
@@ -122,10 +136,20 @@ class PolicyAppGroup:
         return answered
 
 
-def attach(fw, c_dir, z_m: float | None = None, max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG) -> OnboardPolicyApp:
-    """Run the C policy in DIR on board a simulated Firmware (e.g. `link.get_drone(uri).fw`)."""
-    app = OnboardPolicyApp(c_dir, fw.scene.flight_height_m if z_m is None else z_m, max_angle_deg)
-    fw.set_app(app)
+def attach(target, c_dir, z_m: float | None = None, max_angle_deg: float = DEFAULT_MAX_ANGLE_DEG
+           ) -> OnboardPolicyApp:
+    """Run the C policy in DIR on board: target a simulated Firmware (`link.get_drone(uri).fw`: the
+    app flies at once) or a simulated drone (`link.get_drone(uri)`, before a client connects: as
+    flashed, its safegil parameters in the drone's table and the app off until safegil.enable = 1,
+    as the firmware's)."""
+    fw = getattr(target, "fw", target)
+    flashed = hasattr(target, "install_app")
+    app = OnboardPolicyApp(c_dir, fw.scene.flight_height_m if z_m is None else z_m, max_angle_deg,
+                           enabled=not flashed)
+    if flashed:
+        target.install_app(app)
+    else:
+        fw.set_app(app)
     return app
 
 

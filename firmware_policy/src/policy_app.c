@@ -13,6 +13,10 @@
  *   enable    uint8  0 = off (the radio flies), 1 = the policy flies (take off first!)
  *   maxAngle  float  roll/pitch cap, deg (default 15; at most POLICY_ANGLE_LIMIT_DEG)
  *   height    float  height setpoint, m (default 0.5, kept within [0.1, 1.5])
+ *   layout    uint32 read-only: POLICY_INPUT_LAYOUT of policy.h, the policy's input layout (the logs,
+ *                    sources and features it reads, in order), which `safegil preflight --policy C_DIR`
+ *                    compares with the exported folder the pilot means to fly
+ *   inputs    uint8  read-only: POLICY_INPUT_DIM, the number of inputs
  * Log group safegil: in0..inK (the policy input), out0, out1 (raw roll, pitch, deg, user sense),
  *   roll, pitch (the setpoint sent, deg, pitch in the firmware's wire sense), valid (0: fallback),
  *   fallbacks (count), us (time of one policy_command, microseconds).
@@ -54,6 +58,13 @@ static policy_memory_t memory;        /* the ToF memory (policy.h), emptied each
 static uint8_t valid = 0;
 static uint32_t fallbacks = 0;
 static uint16_t inferenceUs = 0;
+
+#ifndef POLICY_INPUT_LAYOUT
+#error "policy.h was exported by an older safegil (no POLICY_INPUT_LAYOUT): re-export it with safegil export RUN --c DIR"
+#endif
+/* Read-only parameters: what a client reads to tell which policy this firmware carries. */
+static uint32_t layout = POLICY_INPUT_LAYOUT;
+static uint8_t inputs = POLICY_INPUT_DIM;
 
 #if POLICY_TOF_ZONES != TOFROW_ZONES
 #error "policy.h and tofrow.h disagree on the number of ToF zones; regenerate policy.c with safegil export"
@@ -142,6 +153,8 @@ PARAM_GROUP_START(safegil)
 PARAM_ADD(PARAM_UINT8, enable, &enable)
 PARAM_ADD(PARAM_FLOAT, maxAngle, &maxAngle)
 PARAM_ADD(PARAM_FLOAT, height, &height)
+PARAM_ADD(PARAM_UINT32 | PARAM_RONLY, layout, &layout)
+PARAM_ADD(PARAM_UINT8 | PARAM_RONLY, inputs, &inputs)
 PARAM_GROUP_STOP(safegil)
 
 LOG_GROUP_START(safegil)
