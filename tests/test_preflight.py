@@ -9,11 +9,9 @@ import subprocess
 import sys
 import time
 
-import pygame
 import pytest
 import torch
 from cfutil import free_udp_port
-from sdl_pad import VirtualPad
 
 from crazy_safegil import cli
 from crazy_safegil.dataset.observation import DEFAULT_FEATURES, parse_features
@@ -22,7 +20,6 @@ from crazy_safegil.export.guidance_c import export_guidance
 from crazy_safegil.export.writer import export_model
 from crazy_safegil.guidance.onboard import attach
 from crazy_safegil.teleop import preflight
-from crazy_safegil.teleop.pilots import init_pygame
 from crazy_safegil.train.policy import PolicyMLP
 
 SAFEGIL = [sys.executable, "-m", "crazy_safegil.cli"]
@@ -134,37 +131,21 @@ def test_the_command_exits_0_only_when_all_pass_and_the_udp_sim_takes_the_faults
     assert lines[1].startswith("FAIL  battery") and "3.3" in lines[1] and "charge" in lines[1]
 
 
-@pytest.fixture
-def pad():
-    init_pygame()
-    pygame.event.get()                               # nothing left over from another test
-    made = []
-
-    def make(kind):
-        made.append(VirtualPad(kind).plug())
-        return made[-1]
-
-    yield make
-    for p in made:
-        p.unplug()
-    pygame.event.get()
-
-
-def test_the_pad_check_passes_with_a_pad_of_the_mapping_and_fails_without_one(sim_link, pad):
+def test_the_pad_check_passes_with_a_pad_of_the_mapping(sim_link, pads):
     uri = "sim://w22?id=preflight-pad"
-    pad("xbox")
+    pads("xbox").plug()
     checks = preflight.run(uri, pilot="gamepad", mapping="xbox")
     assert preflight.passed(checks), preflight.report(checks)
     assert checks[-1].name == "pad" and "Xbox 360 Controller (6 axes, 11 buttons), mapping xbox" in checks[-1].value
 
 
-def test_the_pad_check_fails_a_pad_without_the_mappings_axes(pad):
-    pad("generic")                                   # 4 axes: the xbox mapping's pitch is axis 4
+def test_the_pad_check_fails_a_pad_without_the_mappings_axes(pads):
+    pads("generic").plug()                   # 4 axes: the xbox mapping's pitch is axis 4
     c = preflight.check_pad("gamepad", "xbox")
     assert c.ok is False and "(4 axes, 12 buttons)" in c.value and "`safegil pad`" in c.fix
 
 
-def test_the_pad_check_fails_one_line_without_a_pad(sim_link, pad):
+def test_the_pad_check_fails_one_line_without_a_pad(sim_link, pads):
     checks = preflight.run("sim://w22?id=preflight-nopad", pilot="gamepad", mapping="xbox")
     bad = failed(checks)
     assert [c.name for c in bad] == ["pad"], preflight.report(checks)
