@@ -160,7 +160,7 @@ class RigidBody:
 class FirmwareEstimator:
     """The firmware's Kalman core behind FlowDeckEstimator's interface (see the module docstring)."""
 
-    def __init__(self, cf, noise: sensors.SensorNoise, rng: np.random.Generator, body: RigidBody):
+    def __init__(self, cf, noise: sensors.SensorNoise, rng: np.random.Generator, body: RigidBody, now_ms: int = 0):
         self.cf, self.noise, self.rng, self.body = cf, noise, rng, body
         self.core = cf.kalmanCoreData_t()
         self.params = cf.kalmanCoreParams_t()
@@ -171,7 +171,9 @@ class FirmwareEstimator:
         self.flow, self.tof = cf.flowMeasurement_t(), cf.tofMeasurement_t()
         self.flow.dt = FLOW_MS / 1000.0
         self.flow.stdDevX = self.flow.stdDevY = FLOW_STD_COUNTS
-        self._now_ms = 0
+        # The core's clock starts now: kalmanCoreInit at 0 on a drone rebooted at t (sim.reset keeps
+        # the time) made the first predict and process-noise step t seconds long, and the Kalman diverge.
+        self._now_ms = int(now_ms)
         self.reset()
 
     def reset(self, now_ms: int | None = None) -> None:
@@ -319,7 +321,7 @@ class FirmwareLoop:
         self.fw = fw
         self.body = RigidBody(fw.config.params)
         self.body.sync(fw.state_values)
-        self.estimator = FirmwareEstimator(cf, fw._scaled_noise(), fw._rng, self.body)
+        self.estimator = FirmwareEstimator(cf, fw._scaled_noise(), fw._rng, self.body, now_ms=fw.tick * 2)
         self.controller = FirmwareController(cf)
         self.controller.set_setpoint(Setpoint())
         self.pwm = (0.0, 0.0, 0.0, 0.0)

@@ -51,6 +51,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run the tasks on Ray: alone, a local cluster of --jobs CPUs started for the demo; "
                         "with HOST:PORT (or ray://HOST:PORT, or auto) an existing cluster, every node of which must "
                         "see --cache at the same path (a shared file system: the tasks read and write it)")
+    p.add_argument("--firmware", default=None, metavar="CHECKOUT",
+                   help="fly crazyflie-firmware's own controller and Kalman core (a checkout, as `safegil sim "
+                        "--firmware`) in the demonstrations and the evaluation; default $CRAZY_SAFEGIL_FIRMWARE, "
+                        "else the Python models. Cached apart from the default's")
     p.add_argument("--features", default=None, help="policy inputs, as `safegil train --features` (e.g. x,y,vx,vy,tof)")
     p.set_defaults(func=run_demo)
 
@@ -100,6 +104,11 @@ def run_demo(args) -> int:
         from crazy_safegil.dataset.observation import parse_features
 
         cfg = replace(cfg, features=parse_features(args.features))
+    if args.firmware:
+        from crazy_safegil.demo.stages import sim_loops
+
+        cfg = replace(cfg, firmware=str(args.firmware))
+        sim_loops(cfg)                 # a bad checkout: one line before any stage runs
     if args.dmax is not None:
         from crazy_safegil.collect.safegil import check_dmax
         from crazy_safegil.guidance.problem import GuidanceConfig

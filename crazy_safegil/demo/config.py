@@ -49,6 +49,11 @@ class DemoConfig:
     guidance_eval_samples: int = 50_000
     guidance_horizon_s: float | None = None    # None: solve to convergence; a number: stop there
     max_time_s: float = 20.0
+    # A crazyflie-firmware checkout: the demonstrations (sim://...&firmware=) and the evaluation
+    # (sim.batch.FirmwareBatchSim) fly the firmware's controller and Kalman core (docs/simulator.md,
+    # "Firmware in the loop"); None: $CRAZY_SAFEGIL_FIRMWARE where set, else the Python models.
+    # Its commit is in the collect and evaluate stages' cache keys (stages.sim_loops).
+    firmware: str | None = None
 
     def pilot_seeds(self) -> list[int]:
         """Each pilot's seed: its style (PilotStyle.drawn) and the first seed of its episodes."""

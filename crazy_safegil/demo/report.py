@@ -3,6 +3,7 @@ figures for the Crazyflie (V slices with d*, value distributions, trajectories) 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -275,19 +276,23 @@ def write_report(res: DemoResult, cfg: DemoConfig, out: Path, guidance: dict | N
                       (collisions_figure(res), "collisions_vs_demos.png")):
         fig.savefig(out / name, dpi=110)
         plt.close(fig)
-    tiny = cfg == DemoConfig.tiny()
+    bare = replace(cfg, firmware=None)      # the firmware's loops do not change which size this is
+    tiny, full = bare == DemoConfig.tiny(), bare == DemoConfig.full()
     pilots = ", ".join(str(p["pilot"]) for p in res.pilots)
     lines = [
         "# SAFE-GIL on the simulated Crazyflie",
         "",
         *(["**A --tiny run: a smoke test of the pipeline whose numbers mean nothing.**", ""] if tiny else []),
-        f"Command: `safegil demo{' --full' if cfg == DemoConfig.full() else ' --tiny' if tiny else ''}` with "
+        f"Command: `safegil demo{' --full' if full else ' --tiny' if tiny else ''}` with "
         f"{cfg.pilots} pilots (seeds {pilots}; pilot seed base {cfg.pilot_seed_base}), eval seed base "
         f"{cfg.eval_seed_base}; crazy_safegil {__version__}.",
         f"Table at {cfg.table_demos} demonstrations per training scene ({', '.join(TRAIN_SCENES)}); curve over "
         f"{', '.join(map(str, cfg.demos))}; policy seeds per pilot: {cfg.seeds}; evaluation flights per cell and "
         f"seed: {cfg.trials}; dmax {cfg.dmax} (x 25 deg); C policies flown on board. A flight reaches the goal "
         "when it stops in the goal box (inside at <= 0.2 m/s for 0.5 s).",
+        f"Flight code (collection and evaluation): {res.config.get('sim', 'python')}"
+        + ("" if res.config.get("sim", "python") == "python" else " (crazyflie-firmware's controller and Kalman "
+           "core in the loop, docs/simulator.md)") + ".",
         "",
         "## The reading",
         "",

@@ -3,8 +3,10 @@ rerun after a change recomputes only what changed (order and what each does: dem
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
+import os
 import shutil
 import sys
 import time
@@ -24,6 +26,35 @@ from crazy_safegil.study.backends import execution, map_tasks
 # pays numpy's per-call overhead once instead of once per policy. More per batch would only
 # lengthen the tasks the pool shares out (a course's cells would no longer split over 2 cores).
 BATCH_POLICIES = 40
+
+
+def firmware_checkout(cfg: DemoConfig) -> str | None:
+    """The checkout whose loops fly: cfg.firmware, else $CRAZY_SAFEGIL_FIRMWARE (which sim:// and the
+    batched evaluator would read anyway), else None (the Python models)."""
+    from crazy_safegil.sim.fwloop import FIRMWARE_ENV
+
+    return cfg.firmware or os.environ.get(FIRMWARE_ENV) or None
+
+
+def sim_loops(cfg: DemoConfig) -> str:
+    """Which flight code the demo flies: "python", or "firmware <commit>[-dirty-<hash>]" (in the collect
+    and evaluate cache keys, so results of the two never mix, and in results.json's config.sim)."""
+    checkout = firmware_checkout(cfg)
+    return "python" if checkout is None else _firmware_loops(checkout)
+
+
+@functools.lru_cache(maxsize=None)
+def _firmware_loops(checkout: str) -> str:
+    from crazy_safegil.errors import UserError
+    from crazy_safegil.sim import fwbindings
+    from crazy_safegil.sim.errors import SimError
+
+    try:
+        folder = fwbindings.check_checkout(checkout)
+        fwbindings.build(folder)       # once, here, rather than by each worker
+        return f"firmware {fwbindings.checkout_key(folder)}"
+    except SimError as exc:
+        raise UserError(str(exc)) from None
 
 
 def _key(*parts) -> str:
@@ -80,6 +111,12 @@ def guidance_for(scene_name: str, cfg: DemoConfig, cache: Path, progress: Progre
     return out
 
 
+def _collect_key(scene_name: str, k: int, dmax: float, pilot: int, build_key: str, style, cfg: DemoConfig) -> str:
+    loops = sim_loops(cfg)
+    return _key("collect", __version__, scene_name, k, dmax, pilot, build_key, asdict(style), "goal-stop",
+                *([] if loops == "python" else [loops]))
+
+
 def collect(scene_name: str, dmax: float, pilot: int, guidance_dir: Path, cfg: DemoConfig, cache: Path,
             progress: Progress | None = None) -> Path:
     """K scripted demonstrations of one scene by one pilot (its seed: PilotStyle.drawn and the first
@@ -97,7 +134,7 @@ def collect(scene_name: str, dmax: float, pilot: int, guidance_dir: Path, cfg: D
     style = PilotStyle.drawn(pilot)
     meta = json.loads((guidance_dir / "guidance.json").read_text())
     # The pilot's style is part of what it flies (a changed route is a new dataset).
-    key = _key("collect", __version__, scene_name, k, dmax, pilot, meta["build_key"], asdict(style), "goal-stop")
+    key = _collect_key(scene_name, k, dmax, pilot, meta["build_key"], style, cfg)
     tag = f"safegil{dmax:g}" if guided else "bc"
     out = cache / "collect" / f"{scene_name}-p{pilot}-{tag}-{key}"
     try:
@@ -111,7 +148,9 @@ def collect(scene_name: str, dmax: float, pilot: int, guidance_dir: Path, cfg: D
     scene = load_scene(scene_name)
     # Unguided flights still carry the model with dmax = 0: V is recorded, nothing is injected.
     fly_cfg = FlyConfig(scene=scene, dmax=dmax, episodes=k, seed=pilot)
-    session = fly(f"sim://{scene_name}?seed={pilot}&lockstep=1&id=demo-{key}", fly_cfg,
+    checkout = firmware_checkout(cfg)
+    firmware = "" if checkout is None else f"&firmware={checkout}"
+    session = fly(f"sim://{scene_name}?seed={pilot}&lockstep=1&id=demo-{key}{firmware}", fly_cfg,
                   make_pilot("scripted", scene, pilot, None, style=style), tmp, guidance=guidance_dir,
                   rrd_path=tmp / "rerun" / "collection.rrd", toc_cache=cache / "toc", forget_sim=True)
     outcomes = [e.outcome for e in session.episodes]
@@ -201,9 +240,10 @@ class FilteredApp:
 
 def _eval_path(c_dir: Path, scene_name: str, cfg: DemoConfig, cache: Path, filter_guidance: Path | None,
                keep_xy: bool) -> Path:
+    loops = sim_loops(cfg)
     key = _key("eval", __version__, c_dir.name, scene_name, cfg.trials, cfg.eval_seed_base, cfg.max_time_s,
                filter_guidance.name if filter_guidance else None, cfg.filter_margin_m, cfg.filter_angle_deg, keep_xy,
-               "lag-filter")
+               "lag-filter", *([] if loops == "python" else [loops]))
     return cache / "eval" / f"{key}.json"
 
 
@@ -243,7 +283,8 @@ def evaluate(scene_name: str, policies: list, cfg: DemoConfig, cache: Path) -> l
         widths.append(len(under))
         order = order + under
     keep = any(policies[i][2] for i in todo)
-    flown = fly_batch_many(apps, scene, cfg.trials, cfg.eval_seed_base, cfg.max_time_s, keep_xy=keep, widths=widths)
+    flown = fly_batch_many(apps, scene, cfg.trials, cfg.eval_seed_base, cfg.max_time_s, keep_xy=keep, widths=widths,
+                           firmware=firmware_checkout(cfg))
     for i, res in zip(order, flown):
         out = res.summary()
         if policies[i][2]:
@@ -324,7 +365,11 @@ def run(cfg: DemoConfig, out: Path, cache: Path, progress: Progress | None = Non
     from crazy_safegil.teleop.scripted import PilotStyle
 
     progress = progress or Progress()
-    res = DemoResult(config={**asdict(cfg), "version": __version__, "execution": execution(jobs, ray)})
+    checkout = firmware_checkout(cfg)
+    if checkout is not None:             # the workers fly what the keys say, environment or not
+        cfg = replace(cfg, firmware=checkout)
+    res = DemoResult(config={**asdict(cfg), "version": __version__, "execution": execution(jobs, ray),
+                             "sim": sim_loops(cfg)})
     pilots = cfg.pilot_seeds()
     res.pilots = [{"pilot": p, "style": asdict(PilotStyle.drawn(p))} for p in pilots]
     progress.stage("guidance")

@@ -23,7 +23,7 @@ from crazy_safegil.course.frames import VX, VY, X, Y
 from crazy_safegil.course.geometry import CODE_NAMES, goal_held_s, reached_goal, stopped_in_goal
 from crazy_safegil.course.scene import Scene
 from crazy_safegil.export.onboard import PolicyAppGroup
-from crazy_safegil.sim.batch import CONTROL_DT_S, BatchSim
+from crazy_safegil.sim.batch import CONTROL_DT_S, open_batch
 from crazy_safegil.sim.onboard import AppCommand, AppInputs, OnboardApp, run_app
 from crazy_safegil.sim.sensors import SensorNoise
 
@@ -45,6 +45,7 @@ class EvalResult:
     fallbacks: int
     xy: np.ndarray | None = None   # [T, N, 2] trajectories when kept
     time_to_goal_s: np.ndarray | None = None   # per trial: when the stop that reached the goal began (NaN: none)
+    loops: str = "python"  # the flight code that flew: "python" or "firmware <checkout key>" (sim.batch)
 
     def rate(self, what: str) -> float:
         return sum(o == what for o in self.outcome) / max(1, self.trials)
@@ -65,15 +66,15 @@ class EvalResult:
             "outcome": self.outcome, "time_s": [round(float(t), 2) for t in self.time_s],
             "time_to_goal_s": None if self.time_to_goal_s is None else
             [None if not np.isfinite(t) else round(float(t), 2) for t in self.time_to_goal_s],
-            "fallback_steps": self.fallbacks,
+            "fallback_steps": self.fallbacks, "loops": self.loops,
         }
 
 
 def fly_batch(app: OnboardApp, scene: Scene, trials: int, seed_base: int = 0, max_time_s: float = 20.0,
-              noise_scale: float = 1.0, keep_xy: bool = False) -> EvalResult:
+              noise_scale: float = 1.0, keep_xy: bool = False, firmware=None) -> EvalResult:
     """Fly `trials` drones at once with `app` on board (an OnboardApp answering for all N; one that
     leaves control to the radio is flown as level hover at the flight height)."""
-    return fly_batch_many([app], scene, trials, seed_base, max_time_s, noise_scale, keep_xy)[0]
+    return fly_batch_many([app], scene, trials, seed_base, max_time_s, noise_scale, keep_xy, firmware=firmware)[0]
 
 
 class SideBySide(OnboardApp):
@@ -152,12 +153,16 @@ class SideBySide(OnboardApp):
 
 
 def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, max_time_s: float = 20.0,
-                   noise_scale: float = 1.0, keep_xy: bool = False, widths: list[int] | None = None
-                   ) -> list[EvalResult]:
+                   noise_scale: float = 1.0, keep_xy: bool = False, widths: list[int] | None = None,
+                   firmware=None) -> list[EvalResult]:
     """fly_batch of many policies in one batch (BatchSim copies): app p answers for widths[p]
     policies' `trials` drones each (default 1; see SideBySide), and each policy's result is the
     one fly_batch gives it alone (the same starts, the same sensor noise), at a fraction of the
-    cost. One EvalResult per policy, in order."""
+    cost. One EvalResult per policy, in order.
+
+    firmware: a crazyflie-firmware checkout (default $CRAZY_SAFEGIL_FIRMWARE; neither: the Python
+    models): the drones fly the firmware's controller and Kalman (sim.batch.FirmwareBatchSim), the
+    apps' C the same; a drone whose flight ended is no longer stepped there."""
     if trials < 1:
         raise ValueError("trials must be >= 1")
     base = SensorNoise()
@@ -166,7 +171,7 @@ def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, ma
     n = trials
     app = apps[0] if len(apps) == 1 and not widths else SideBySide(apps, n, hover_z, widths)
     copies = sum(app.widths) if isinstance(app, SideBySide) else 1
-    sim = BatchSim(scene, n * copies, noise=noise, seed=seed_base, copies=copies)
+    sim = open_batch(scene, n * copies, firmware=firmware, noise=noise, seed=seed_base, copies=copies)
     sim.reset(np.tile(start_positions(scene, trials, seed_base), (copies, 1)), airborne=True)
     total = n * copies
     done = np.zeros(total, bool)
@@ -208,12 +213,13 @@ def fly_batch_many(apps: list, scene: Scene, trials: int, seed_base: int = 0, ma
         done |= crashed | goal
         if done.all():
             break
+        sim.retire(done)
     out = []
     for p in range(copies):
         sl = slice(p * n, (p + 1) * n)
         out.append(EvalResult(scene.name, n, seed_base, outcome[sl], kind[sl], closest[sl], t_end[sl],
                               int(fallbacks[sl].sum()),
-                              np.array(xy[:steps_flown[p]])[:, sl] if keep_xy else None, t_goal[sl]))
+                              np.array(xy[:steps_flown[p]])[:, sl] if keep_xy else None, t_goal[sl], sim.loops))
     return out
 
 
