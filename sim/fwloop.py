@@ -221,9 +221,13 @@ class FirmwareEstimator:
         """The PMW3901's pixel counts over the last 10 ms from the true motion (mm_flow.c's model read
         backwards), rounded to whole counts as the sensor reports them, plus the velocity noise."""
         s, R, w = self.body.s9, self.body.R, self.body.w
-        z = s[dynamics.Z]
-        if z < 0.08 or R[8] < 0.5:              # out of focus on the floor, or not facing it
+        if R[8] < 0.5:                          # not facing the floor
             return
+        # On the floor the PMW3901 is out of focus but reports (about) no motion, and the firmware fuses
+        # it (mm_flow.c saturates the height at 0.1 m): without it the Kalman's velocity random-walked
+        # on the IMU alone while the drone waited (4 m and 1.5 m/s off after 30 s), and it took off
+        # towards where it believed it was.
+        z = max(s[dynamics.Z], 0.1)
         vbx = R[0] * s[dynamics.VX] + R[3] * s[dynamics.VY] + R[6] * s[dynamics.VZ]
         vby = R[1] * s[dynamics.VX] + R[4] * s[dynamics.VY] + R[7] * s[dynamics.VZ]
         # the velocity noise as counts: d(counts)/d(v) of the model at this height and tilt

@@ -102,3 +102,15 @@ def test_a_drone_rebooted_mid_session_keeps_its_kalman(firmware_cache):  # noqa:
     s, e = fw.state_values, fw.estimate_values
     assert s[dynamics.Z] == pytest.approx(0.5, abs=0.06) and abs(s[dynamics.ROLL]) < 0.1 and not fw.crashed
     assert abs(e[dynamics.Z] - s[dynamics.Z]) < 0.05
+
+
+@needs_checkout
+def test_a_drone_waiting_on_the_floor_keeps_its_estimate(firmware_cache):  # noqa: F811
+    """The Flow deck reports no motion on the floor and the firmware's Kalman fuses it: after 30 s on
+    the floor (a client connecting, cfclient's TOCs) the estimate is where the drone is, and a
+    take-off from there flies (it drifted metres on the IMU alone and the take-off crashed)."""
+    fw = Firmware(load_scene("empty"), 0, FirmwareConfig(loop_factory=fwloop.make_factory(CHECKOUT)))
+    fw.advance(30.0)
+    s, e = fw.state_values, fw.estimate_values
+    assert math.hypot(e[dynamics.X] - s[dynamics.X], e[dynamics.Y] - s[dynamics.Y]) < 0.1     # was 16 m
+    assert math.hypot(e[dynamics.VX], e[dynamics.VY]) < 0.03                                   # was 1.6 m/s
