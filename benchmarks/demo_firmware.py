@@ -8,7 +8,7 @@ so the two never mix; guidance is shared). Then reads the two results.json files
 table at the table's demonstration count (mean over seeds per course, then over the courses) in
 markdown, with each run's flight code and stage times as results.json records them.
 
-    .venv/bin/python benchmarks/demo_firmware.py --firmware /work/fw [--pilots 1 --seeds 3 --trials 20
+    .venv/bin/python benchmarks/demo_firmware.py --firmware CHECKOUT [--pilots 1 --seeds 3 --trials 20
         --demos 5 --cache cache/demo --out out/demo_firmware --jobs 2] [--table-only]
 """
 from __future__ import annotations
@@ -69,8 +69,8 @@ def describe(res: dict, cmd: list[str]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--firmware", default=os.environ.get("CRAZY_SAFEGIL_FIRMWARE") or "/work/fw",
-                   help="crazyflie-firmware checkout (default $CRAZY_SAFEGIL_FIRMWARE, else /work/fw)")
+    p.add_argument("--firmware", default=os.environ.get("CRAZY_SAFEGIL_FIRMWARE"),
+                   help="crazyflie-firmware checkout (default $CRAZY_SAFEGIL_FIRMWARE)")
     p.add_argument("--pilots", type=int, default=1)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--trials", type=int, default=20)
@@ -80,6 +80,8 @@ def main(argv=None) -> int:
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--table-only", action="store_true", help="print the table of the runs already in --out")
     args = p.parse_args(argv)
+    if not args.firmware and not args.table_only:
+        p.error("no crazyflie-firmware checkout: give --firmware CHECKOUT or set $CRAZY_SAFEGIL_FIRMWARE")
     runs = {"firmware": (args.firmware, args.out / "firmware"), "python": (None, args.out / "python")}
     cmds = {name: demo_command(args, fw, out) for name, (fw, out) in runs.items()}
     env = {k: v for k, v in os.environ.items() if k != "CRAZY_SAFEGIL_FIRMWARE"}   # the Python run is Python

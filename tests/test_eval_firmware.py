@@ -1,7 +1,7 @@
 """The batched evaluation with crazyflie-firmware in the loop (sim/batch.py FirmwareBatchSim): the C
 policies fly the firmware's controller and Kalman core, and the demo keeps those results apart from
-the Python loops'. The flights need a firmware checkout ($CRAZY_SAFEGIL_FIRMWARE_CHECKOUT, else
-/work/fw where it exists) and skip, saying so, without one; the refusal of a Python BatchSim while
+the Python loops'. The flights need a firmware checkout ($CRAZY_SAFEGIL_FIRMWARE_CHECKOUT) and
+skip, saying so, without one; the refusal of a Python BatchSim while
 $CRAZY_SAFEGIL_FIRMWARE asks for the firmware always runs."""
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Firmware in the loop (sim/fwbindings.py, sim/fwloop.py): crazyflie-firmware's own controller, power
 distribution and Kalman core in the simulated drone. The flights need a firmware checkout
-($CRAZY_SAFEGIL_FIRMWARE_CHECKOUT, else /work/fw where it exists) and skip, saying so, without one;
+($CRAZY_SAFEGIL_FIRMWARE_CHECKOUT) and skip, saying so, without one;
 the bad-checkout errors always run."""
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from crazy_safegil.sim.errors import SimError
 from crazy_safegil.sim.firmware import Firmware, FirmwareConfig
 from crazy_safegil.sim.onboard import AppCommand, OnboardApp
 
-CHECKOUT = os.environ.get("CRAZY_SAFEGIL_FIRMWARE_CHECKOUT") or ("/work/fw" if Path("/work/fw/bindings").is_dir()
-                                                                 else "")
+# Only where the environment names one: a test must not depend on one machine's folders.
+CHECKOUT = os.environ.get("CRAZY_SAFEGIL_FIRMWARE_CHECKOUT", "")
 needs_checkout = pytest.mark.skipif(
     not CHECKOUT, reason="no crazyflie-firmware checkout: set CRAZY_SAFEGIL_FIRMWARE_CHECKOUT to a clone "
                          "(git clone --recursive https://github.com/bitcraze/crazyflie-firmware) to run these")
