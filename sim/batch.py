@@ -28,6 +28,11 @@ from .sensors import FlowDeckEstimator, Schedule, SensorNoise, tof_row_mm, zrang
 CONTROL_DT_S = 0.01
 
 
+
+def per_drone(n: int, *values) -> list[np.ndarray]:
+    """Each setpoint (an array [n] or a scalar) as a float64 array of the n drones."""
+    return [np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for v in values]
+
 class RepeatedNoise:
     """The sensor noise of `copies` copies of one batch: each draw is made for the first n / copies
     drones and repeated, so drone i of every copy sees the noise drone i sees in a batch of its own.
@@ -120,10 +125,7 @@ class BatchSim:
     def step(self, roll_sp_rad, pitch_sp_rad, z_target_m, yawrate_sp_rad_s=0.0) -> None:
         """Advance one 10 ms control period under the setpoints (arrays [N] or scalars)."""
         n = self.n
-        roll = np.broadcast_to(np.asarray(roll_sp_rad, dtype=np.float64), (n,))
-        pitch = np.broadcast_to(np.asarray(pitch_sp_rad, dtype=np.float64), (n,))
-        yawrate = np.broadcast_to(np.asarray(yawrate_sp_rad_s, dtype=np.float64), (n,))
-        zt = np.broadcast_to(np.asarray(z_target_m, dtype=np.float64), (n,))
+        roll, pitch, yawrate, zt = per_drone(n, roll_sp_rad, pitch_sp_rad, yawrate_sp_rad_s, z_target_m)
         est = self._est
         frozen = self.crashed.copy()
         any_frozen = bool(frozen.any())
@@ -285,10 +287,7 @@ class FirmwareBatchSim(BatchSim):
         from .fwloop import STEP_S, stabilizer_ms
 
         n = self.n
-        roll = np.broadcast_to(np.asarray(roll_sp_rad, dtype=np.float64), (n,))
-        pitch = np.broadcast_to(np.asarray(pitch_sp_rad, dtype=np.float64), (n,))
-        yawrate = np.broadcast_to(np.asarray(yawrate_sp_rad_s, dtype=np.float64), (n,))
-        zt = np.broadcast_to(np.asarray(z_target_m, dtype=np.float64), (n,))
+        roll, pitch, yawrate, zt = per_drone(n, roll_sp_rad, pitch_sp_rad, yawrate_sp_rad_s, z_target_m)
         crashed = self.crashed.copy()
         live = [int(i) for i in np.nonzero(~crashed & ~self._retired)[0]]
         for i in live:
