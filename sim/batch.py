@@ -28,10 +28,10 @@ from .sensors import FlowDeckEstimator, Schedule, SensorNoise, tof_row_mm, zrang
 CONTROL_DT_S = 0.01
 
 
-
 def per_drone(n: int, *values) -> list[np.ndarray]:
     """Each setpoint (an array [n] or a scalar) as a float64 array of the n drones."""
     return [np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for v in values]
+
 
 class RepeatedNoise:
     """The sensor noise of `copies` copies of one batch: each draw is made for the first n / copies
