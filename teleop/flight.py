@@ -23,6 +23,41 @@ class LinkError(RuntimeError):
     """The Crazyflie could not be reached, or stopped answering."""
 
 
+class _SendLock:
+    """cflib's Crazyflie._send_lock, knowing which thread holds it."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.owner: int | None = None
+
+    def acquire(self) -> None:
+        self._lock.acquire()
+        self.owner = threading.get_ident()
+
+    def release(self) -> None:
+        self.owner = None
+        self._lock.release()
+
+
+class _Crazyflie(Crazyflie):
+    """cflib's Crazyflie.send_packet acquires its send lock and releases it without try/finally: a
+    link whose send raised (the simulated firmware failing in a lockstep step) kept it held, and the
+    landing's next setpoint, the ping thread and close_link then waited on it for ever, deaf to SIGTERM.
+    Here the error still reaches the caller, with the lock released."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._send_lock = _SendLock()
+
+    def send_packet(self, pk, *args, **kwargs):
+        try:
+            super().send_packet(pk, *args, **kwargs)
+        except BaseException:
+            if self._send_lock.owner == threading.get_ident():
+                self._send_lock.release()
+            raise
+
+
 # The USB ids of cflib's installation guide ("USB permissions"): Crazyradio 1915:7777, Crazyflie 0483:5740.
 UDEV = ("on Linux, if it is plugged in, your user may not open it: add Bitcraze's udev rules (cflib's install docs, "
         "'USB permissions': 1915:7777 and 0483:5740, GROUP=\"plugdev\") and plug it in again")
@@ -49,7 +84,7 @@ def connect(uri: str, timeout_s: float = CONNECT_TIMEOUT_S,
     """Open a cflib link (TOCs downloaded or read from the cache) or raise LinkError."""
     if cache_dir is not None:
         Path(cache_dir).mkdir(parents=True, exist_ok=True)
-    scf = SyncCrazyflie(uri, cf=Crazyflie(rw_cache=None if cache_dir is None else str(cache_dir)))
+    scf = SyncCrazyflie(uri, cf=_Crazyflie(rw_cache=None if cache_dir is None else str(cache_dir)))
     failure: list[BaseException] = []
 
     def target():

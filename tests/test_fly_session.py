@@ -112,3 +112,34 @@ def test_keyboard_pilot_without_a_display_is_refused(monkeypatch):
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(UserError, match="--pilot keyboard reads its keys from a window, and there is no display"):
         pilots.make_pilot("keyboard", load_scene("w22"), 0, None)
+
+
+# A drone that fails inside a packet's send from the 150th setpoint on (1.5 s into the session,
+# airborne): as fwloop's diverging Kalman did in the firmware demo's collection before edead94.
+FAILING_DRONE = """
+import sys
+from crazy_safegil.cli import main
+from crazy_safegil.sim.drone import SimulatedCrazyflie
+step = SimulatedCrazyflie._advance_locked
+sent = [0]
+def failing(self, seconds):
+    sent[0] += 1
+    if sent[0] > 150:
+        raise SystemError("the simulated firmware failed")
+    step(self, seconds)
+SimulatedCrazyflie._advance_locked = failing
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_drone_failing_inside_a_send_ends_the_session(tmp_path):
+    # cflib's Crazyflie.send_packet left its send lock held when the link's send raised: the landing's
+    # next setpoint then waited on it for ever, deaf to SIGTERM (the demo's workers hung at 1 % CPU).
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy"}
+    try:
+        proc = subprocess.run([sys.executable, "-c", FAILING_DRONE, *fly_argv(tmp_path / "ds", "--timeout", "5")],
+                              env=env, capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("fly hung after the drone failed inside a send")
+    assert proc.returncode != 0
+    assert "the simulated firmware failed" in proc.stderr, proc.stderr[-2000:]
