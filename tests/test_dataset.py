@@ -22,6 +22,19 @@ def frame(k, guided=True):
             "flag.crashed": False, "flag.filter": False, "flag.link_lost": False}
 
 
+def one_kept_one_open(root, open_frames):
+    """A writer with episode 0 (80 frames) kept and episode 1 open with `open_frames` frames."""
+    w = DatasetWriter(root)
+    w.begin_episode("w22", "scripted", 0, True, 0.3)
+    for k in range(80):
+        w.add_frame(**frame(k))
+    w.end_episode("goal")
+    w.begin_episode("w22", "scripted", 1, True, 0.3)
+    for k in range(open_frames):
+        w.add_frame(**frame(k))
+    return w
+
+
 def record(root, episodes=2, frames=50, append=False):
     w = DatasetWriter(root, append=append)
     for e in range(episodes):
@@ -64,18 +77,10 @@ def test_refuses_to_overwrite_and_appends_only_when_asked(tmp_path):
 
 
 KILLED = r"""
-import os, sys, numpy as np
+import os, sys
 sys.path.insert(0, {tests!r})
-from test_dataset import frame
-from crazy_safegil.dataset.store import DatasetWriter
-w = DatasetWriter({root!r})
-w.begin_episode("w22", "scripted", 0, True, 0.3)
-for k in range(80):
-    w.add_frame(**frame(k))
-w.end_episode("goal")
-w.begin_episode("w22", "scripted", 1, True, 0.3)
-for k in range(250):
-    w.add_frame(**frame(k))
+from test_dataset import one_kept_one_open
+w = one_kept_one_open({root!r}, 250)
 os._exit(9)   # killed mid-episode: no close, no flush beyond the journal's own
 """
 

@@ -11,7 +11,7 @@ import errno
 import json
 
 import pytest
-from test_dataset import frame, record
+from test_dataset import frame, one_kept_one_open, record
 
 from crazy_safegil.cli import main
 from crazy_safegil.dataset import store
@@ -280,14 +280,7 @@ def test_a_commit_that_fails_midway_keeps_the_dataset_as_it_was(tmp_path, monkey
 def test_a_commit_failed_once_is_undone_and_the_episode_kept_when_space_returns(tmp_path, monkeypatch):
     disk = Disk(monkeypatch)
     root = tmp_path / "ds"
-    w = DatasetWriter(root)
-    w.begin_episode("w22", "scripted", 0, True, 0.3)
-    for k in range(80):
-        w.add_frame(**frame(k))
-    w.end_episode("goal")
-    w.begin_episode("w22", "scripted", 1, True, 0.3)
-    for k in range(120):
-        w.add_frame(**frame(k))
+    w = one_kept_one_open(root, 120)
     disk.ok, disk.once = 3, True      # info.json fails; the undo's writes find space again
     with pytest.raises(OSError):
         w.end_episode("goal")
