@@ -50,7 +50,7 @@ def summary(root: str | Path) -> dict:
         "late_frames": int((np.diff(fw)[same_ep] > LATE_FRAME_S).sum()) if len(fw) else 0,
         "max_clock_drift_ms": float(np.nanmax(np.abs(fw - ts)) * 1000) if len(fw) else 0.0,
         "layout": store.layout(root),
-        "extra_features": [line.split("'")[1] for line in extra_features(root)],
+        "extra_features": extra_feature_names(root),
     }
     for e in eps:
         out["outcomes"][e["outcome"] or "?"] = out["outcomes"].get(e["outcome"] or "?", 0) + 1
@@ -115,6 +115,11 @@ def validate(root: str | Path) -> list[str]:
 def extra_features(root: str | Path) -> list[str]:
     """One line per feature of meta/info.json that is not a flight recording column: one another
     tool added (LeRobot's add_features). Not a problem: LeRobot loads, edits and trains on it."""
+    return [f"extra feature {name!r} (added by another tool), not checked" for name in extra_feature_names(root)]
+
+
+def extra_feature_names(root: str | Path) -> list[str]:
+    """The names of extra_features, sorted."""
     try:
         feats = store.read_info(root).get("features")
         if store.layout(root) in (1, 2):
@@ -122,8 +127,7 @@ def extra_features(root: str | Path) -> list[str]:
     except store.DatasetError:
         return []                       # validate reports it
     feats = feats if isinstance(feats, dict) else {}
-    return [f"extra feature {name!r} (added by another tool), not checked"
-            for name in sorted(set(feats) - set(schema.FEATURE_BY_NAME))]
+    return sorted(set(feats) - set(schema.FEATURE_BY_NAME))
 
 
 def gap_report(root: str | Path) -> list[str]:

@@ -124,15 +124,15 @@ class DatasetWriter:
                 _recover_locked(self.root)
                 self._store = _Store.load(self.root)
                 if self._store.episodes:
-                    from crazy_safegil.dataset.check import extra_features, validate
+                    from crazy_safegil.dataset.check import extra_feature_names, validate
 
                     problems = validate(self.root)
                     if problems:
                         raise DatasetError(f"{self.root} fails its check ({problems[0]}); nothing was added. "
                                            f"See `safegil data check {self.root}`, or record into another --out")
-                    extra = extra_features(self.root)
+                    extra = extra_feature_names(self.root)
                     if extra:        # new episodes would lack that column, and info.json would lose it
-                        raise DatasetError(f"{self.root} holds an {extra[0].split(' (')[0]} that another tool "
+                        raise DatasetError(f"{self.root} holds an extra feature {extra[0]!r} that another tool "
                                            f"added; nothing was added: record into another --out")
             else:
                 if (self.root / "journal").is_dir():
