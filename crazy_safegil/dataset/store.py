@@ -709,9 +709,7 @@ def _frames_to_layout_3(t: pa.Table) -> pa.Table:
     """A data file's table with the ToF row renamed and the flags float32 (`t` itself if it has
     neither to change). The Hugging Face schema metadata of a file LeRobot wrote names the old
     columns: it is dropped (LeRobot takes the features from info.json)."""
-    out = t
-    if schema.OLD_TOF in out.column_names and schema.TOF not in out.column_names:
-        out = out.rename_columns([schema.TOF if n == schema.OLD_TOF else n for n in out.column_names])
+    out = _renamed_tof(t)
     for name in schema.FLAGS:
         if name in out.column_names and pa.types.is_boolean(out.schema.field(name).type):
             out = out.set_column(out.schema.get_field_index(name), name, out.column(name).cast(pa.float32()))
@@ -719,6 +717,13 @@ def _frames_to_layout_3(t: pa.Table) -> pa.Table:
         return t
     meta = {k: v for k, v in (out.schema.metadata or {}).items() if k != b"huggingface"}
     return out.replace_schema_metadata(meta or None)
+
+
+def _renamed_tof(t: pa.Table) -> pa.Table:
+    """`t` with a layout-2 ToF row column (schema.OLD_TOF) named schema.TOF; `t` itself otherwise."""
+    if schema.OLD_TOF in t.column_names and schema.TOF not in t.column_names:
+        return t.rename_columns([schema.TOF if n == schema.OLD_TOF else n for n in t.column_names])
+    return t
 
 
 def _load_meta_json(path: Path):
@@ -841,8 +846,7 @@ def upgrade_frames(t: pa.Table) -> pa.Table:
     `timestamp` (it moves to `time.firmware`; `timestamp` becomes frame_index / fps), NaN for
     an unknown guidance value (it becomes 0 with guidance.has_value 0), the ToF row as
     observation.tof and bool flags (layout 2: renamed and cast to float32 0/1)."""
-    if schema.OLD_TOF in t.column_names and schema.TOF not in t.column_names:
-        t = t.rename_columns([schema.TOF if n == schema.OLD_TOF else n for n in t.column_names])
+    t = _renamed_tof(t)
     if "time.firmware" not in t.column_names:
         t = t.append_column("time.firmware", t.column("timestamp").cast(pa.float32()))
         nominal = t.column("frame_index").to_numpy().astype(np.float64) / schema.FPS
