@@ -19,10 +19,11 @@ from crazy_safegil.course.geometry import clearance_m, collisions, in_goal
 from crazy_safegil.course.scene import Scene
 
 from . import dynamics
+from .commander import app_setpoint
 from .control import HeightHoldGains, height_hold
 from .dynamics import VZ, DroneParams, Z
 from .errors import SimError
-from .fwloop import FIRMWARE_ENV
+from .fwloop import FIRMWARE_ENV, STEP_S, FirmwareController, FirmwareEstimator, RigidBody, stabilizer_ms
 from .sensors import FlowDeckEstimator, Schedule, SensorNoise, tof_row_mm, zrange_mm
 
 CONTROL_DT_S = 0.01
@@ -241,8 +242,6 @@ class FirmwareBatchSim(BatchSim):
 
     def reset(self, xy0, z0_m=None, yaw0_rad=0.0, airborne: bool = False) -> None:
         super().reset(xy0, z0_m, yaw0_rad, airborne)
-        from .fwloop import FirmwareController, FirmwareEstimator, RigidBody
-
         hover_n = self.params.mass_kg * self.params.gravity_m_s2 / 4.0 if airborne else 0.0
         self.drones = []
         for i, (cf, rng) in enumerate(zip(self._cf, self._rngs)):
@@ -264,12 +263,8 @@ class FirmwareBatchSim(BatchSim):
         integrator has taken up the 32.5 g drone's difference an airborne start sags ~6 cm for ~3 s.
         The setpoint's modes are the trial's (a change of modes resets controller_pid.c's PIDs), so
         the drone drifts as level hover does (~1-2 cm); the trial starts where it is."""
-        from .commander import ABS, VELOCITY, Setpoint
-        from .fwloop import stabilizer_ms
-
         for i, (body, ctl, est, rng) in enumerate(self.drones):
-            ctl.set_setpoint(Setpoint(mode_z=ABS, z=float(self.state[i, 2]), mode_roll=ABS, mode_pitch=ABS,
-                                      mode_yaw=VELOCITY))
+            ctl.set_setpoint(app_setpoint(float(self.state[i, 2])))
             for ms in range(SETTLE_MS):
                 stabilizer_ms(body, ctl, est, rng, ms, True)
             self.state[i] = body.s9
@@ -283,17 +278,13 @@ class FirmwareBatchSim(BatchSim):
         self._retired |= np.asarray(mask, dtype=bool)
 
     def step(self, roll_sp_rad, pitch_sp_rad, z_target_m, yawrate_sp_rad_s=0.0) -> None:
-        from .commander import ABS, VELOCITY, Setpoint
-        from .fwloop import STEP_S, stabilizer_ms
-
         n = self.n
         roll, pitch, yawrate, zt = per_drone(n, roll_sp_rad, pitch_sp_rad, yawrate_sp_rad_s, z_target_m)
         crashed = self.crashed.copy()
         live = [int(i) for i in np.nonzero(~crashed & ~self._retired)[0]]
         for i in live:
-            self.drones[i][1].set_setpoint(Setpoint(mode_z=ABS, z=float(zt[i]), mode_roll=ABS, mode_pitch=ABS,
-                                                    mode_yaw=VELOCITY, roll=float(roll[i]), pitch=float(pitch[i]),
-                                                    yaw_rate=float(yawrate[i])))
+            self.drones[i][1].set_setpoint(app_setpoint(float(zt[i]), float(roll[i]), float(pitch[i]),
+                                                        float(yawrate[i])))
         ms_per_sub = int(round(self.physics_dt_s / STEP_S))
         s = self.state
         for k in range(self.substeps):

@@ -68,6 +68,13 @@ class Setpoint:
 NULL = Setpoint()
 
 
+def app_setpoint(z_m: float, roll_rad: float = 0.0, pitch_rad: float = 0.0, yaw_rate_rad_s: float = 0.0) -> Setpoint:
+    """What an on-board app's answer becomes (firmware.Firmware._run_app, the batched firmware drones of
+    batch.py): height, roll and pitch absolute, yaw by rate."""
+    return Setpoint(mode_z=ABS, z=z_m, mode_roll=ABS, mode_pitch=ABS, mode_yaw=VELOCITY, roll=roll_rad,
+                    pitch=pitch_rad, yaw_rate=yaw_rate_rad_s)
+
+
 # ---------------------------------------------------------------------------- RPYT (port 3)
 @dataclass
 class FlightMode:

@@ -46,6 +46,7 @@ from crazy_safegil.sim.commander import (
     Commander,
     RpytDecoder,
     Setpoint,
+    app_setpoint,
     decode_generic,
     quat_compress,
 )
@@ -503,8 +504,7 @@ class Firmware:
                              self.scene.flight_height_m)
         if sp is None:
             return crtp_sp
-        return Setpoint(mode_z=ABS, z=float(sp.z_m[0]), mode_roll=ABS, mode_pitch=ABS, mode_yaw=VELOCITY,
-                        roll=float(sp.roll_rad[0]), pitch=float(sp.pitch_rad[0]))
+        return app_setpoint(float(sp.z_m[0]), float(sp.roll_rad[0]), float(sp.pitch_rad[0]))
 
     def set_controller(self, controller: OnboardController | None) -> None:
         """Run `controller` as the out-of-tree controller stage (None removes it); the default
