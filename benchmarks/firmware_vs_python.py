@@ -48,7 +48,7 @@ import numpy as np
 
 from crazy_safegil.course.scene import load_scene
 from crazy_safegil.errors import UserError
-from crazy_safegil.sim import commander, control, dynamics, sensors
+from crazy_safegil.sim import commander, control, dynamics, fwloop, sensors
 from crazy_safegil.sim.firmware import Firmware, FirmwareConfig
 
 DEG = math.pi / 180.0
@@ -443,15 +443,14 @@ def kalman_on(cf, truth: np.ndarray, seed: int) -> np.ndarray:
             nx, ny = sensors.flow_counts_one(vb[0], vb[1], s1[2], math.cos(ang[0]) * math.cos(ang[1]),
                                              rates[0], rates[1], 0.01, FLOW_NOISE_COUNTS, rng)
             flow.dpixelx, flow.dpixely, flow.dt = float(nx), float(ny), 0.01
-            flow.stdDevX = flow.stdDevY = 2.0
+            flow.stdDevX = flow.stdDevY = fwloop.FLOW_STD_COUNTS
             cf.kalmanCoreUpdateWithFlow(core, flow, gyro_latest)
         if ms % 25 == 0:                    # zranger2 task every 25 ms
             mm = sensors.zrange_one(s1.tolist(), noise, rng)
             if mm < sensors.ZRANGE_MAX_MM:
                 d = mm * 0.001
                 tof.distance, tof.timestamp = d, ms
-                # zranger2.c: 2.5 mm at 2.5 m (expPointA), 0.2 m at 4 m (expPointB), exponential
-                tof.stdDev = 0.0025 * (1.0 + math.exp(math.log(0.2 / 0.0025) / (4.0 - 2.5) * (d - 2.5)))
+                tof.stdDev = fwloop.zrange_std_m(d)
                 cf.kalmanCoreUpdateWithTof(core, tof)
         cf.kalmanCoreFinalize(core)
         if ms % 10 == 0:
@@ -669,26 +668,23 @@ def _plots(out: Path, replays: dict, steps, hover) -> None:
     truth, est, kal = hover
     tr = truth[5::5][:len(est)]
     th = np.arange(len(est)) * 0.01
-    fig, ax = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
-    for i, (lab, j) in enumerate((("x error (m)", 0), ("y error (m)", 1), ("z error (m)", 2))):
-        ax[i].plot(th, est[:, j] - tr[:, j], lw=0.8, label="Python estimator")
-        ax[i].plot(th, kal[:len(tr), j] - tr[:, j], lw=0.8, label="firmware Kalman (flow + ToF)")
-        ax[i].set_ylabel(lab)
-    ax[0].legend()
-    ax[-1].set_xlabel("t (s): hover at 0.5 m, seed 0")
-    fig.tight_layout()
-    fig.savefig(out / "hover_estimate.png", dpi=80)
-    plt.close(fig)
-    fig, ax = plt.subplots(2, 1, figsize=(7, 4.5), sharex=True)
-    for i, (lab, j) in enumerate((("vx error (m/s)", 3), ("vy error (m/s)", 4))):
-        ax[i].plot(th, est[:, j] - tr[:, j], lw=0.6, label="Python estimator")
-        ax[i].plot(th, kal[:len(tr), j] - tr[:, j], lw=0.6, label="firmware Kalman")
-        ax[i].set_ylabel(lab)
-    ax[0].legend()
-    ax[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "hover_velocity.png", dpi=80)
-    plt.close(fig)
+
+    def errors_plot(name, rows, height_in, lw, kalman_label, xlabel):
+        fig, ax = plt.subplots(len(rows), 1, figsize=(7, height_in), sharex=True)
+        for i, (lab, j) in enumerate(rows):
+            ax[i].plot(th, est[:, j] - tr[:, j], lw=lw, label="Python estimator")
+            ax[i].plot(th, kal[:len(tr), j] - tr[:, j], lw=lw, label=kalman_label)
+            ax[i].set_ylabel(lab)
+        ax[0].legend()
+        ax[-1].set_xlabel(xlabel)
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=80)
+        plt.close(fig)
+
+    errors_plot("hover_estimate.png", (("x error (m)", 0), ("y error (m)", 1), ("z error (m)", 2)), 6, 0.8,
+                "firmware Kalman (flow + ToF)", "t (s): hover at 0.5 m, seed 0")
+    errors_plot("hover_velocity.png", (("vx error (m/s)", 3), ("vy error (m/s)", 4)), 4.5, 0.6,
+                "firmware Kalman", "t (s)")
 
 
 if __name__ == "__main__":

@@ -61,6 +61,12 @@ GYRO_LPF_HZ, ACC_LPF_HZ = 80.0, 30.0  # sensors_bmi088_bmp3xx.c
 GYRO_NOISE_DEG_S, ACC_NOISE_G = 0.05, 0.002   # BMI088 noise densities x sqrt(1 kHz / 2), rounded
 
 
+def zrange_std_m(d_m: float) -> float:
+    """zranger2.c's standard deviation of a VL53L1x range d_m (m): 2.5 mm at 2.5 m, growing
+    exponentially to 0.2 m at 4 m."""
+    return ZR_EXP_STD_A * (1.0 + math.exp(ZR_EXP_COEFF * (d_m - ZR_EXP_POINT_A)))
+
+
 @dataclass(frozen=True)
 class RigidBodyParams:
     """Rotational constants of the rigid body (Foerster 2015, see the module docstring)."""
@@ -140,8 +146,7 @@ class RigidBody:
             z1 = 0.0
             if z <= 0.0 or (vz1 >= -dynamics.FLOOR_IMPACT_SPEED_M_S and R[8] >= dynamics._COS_IMPACT_TILT):
                 x1, y1, vx1, vy1, vz1 = x, y, 0.0, 0.0, 0.0
-                ax = ay = 0.0
-                az = 0.0
+                ax = ay = az = 0.0
                 yaw = math.atan2(R[3], R[0])
                 R = _rot_zyx(0.0, 0.0, yaw)
                 wx = wy = wz = 0.0
@@ -212,7 +217,7 @@ class FirmwareEstimator:
             if mm < ZR_OUTLIER_MM:
                 d = mm * 0.001
                 self.tof.distance = d
-                self.tof.stdDev = ZR_EXP_STD_A * (1.0 + math.exp(ZR_EXP_COEFF * (d - ZR_EXP_POINT_A)))
+                self.tof.stdDev = zrange_std_m(d)
                 cf.kalmanCoreUpdateWithTof(self.core, self.tof)
         cf.kalmanCoreFinalize(self.core)
         cf.kalmanCoreExternalizeState(self.core, self.ext, self.acc_latest)
@@ -329,8 +334,7 @@ class FirmwareLoop:
         self.controller = FirmwareController(cf)
         self.controller.set_setpoint(Setpoint())
         self.pwm = (0.0, 0.0, 0.0, 0.0)
-        rng = fw._rng
-        self._imu_rng = rng
+        self._imu_rng = fw._rng
 
     def command(self, sp: Setpoint) -> tuple[tuple[float, float, float], float]:
         """At 100 Hz, in place of the Python position loop: hold the setpoint for the stabilizer
