@@ -23,7 +23,15 @@ from .commander import app_setpoint
 from .control import HeightHoldGains, height_hold
 from .dynamics import VZ, DroneParams, Z
 from .errors import SimError
-from .fwloop import FIRMWARE_ENV, STEP_S, FirmwareController, FirmwareEstimator, RigidBody, stabilizer_ms
+from .fwloop import (
+    FIRMWARE_ENV,
+    STEP_S,
+    FirmwareController,
+    FirmwareEstimator,
+    RigidBody,
+    checkout_or_env,
+    stabilizer_ms,
+)
 from .sensors import FlowDeckEstimator, Schedule, SensorNoise, tof_row_mm, zrange_mm
 
 CONTROL_DT_S = 0.01
@@ -313,5 +321,5 @@ class FirmwareBatchSim(BatchSim):
 def open_batch(scene: Scene, n: int, firmware=None, **kw) -> BatchSim:
     """The batched simulator: with a crazyflie-firmware checkout (`firmware`, else $CRAZY_SAFEGIL_FIRMWARE)
     the firmware's loops (FirmwareBatchSim), else the embedded Python models (BatchSim)."""
-    checkout = firmware or os.environ.get(FIRMWARE_ENV) or None
+    checkout = checkout_or_env(firmware)
     return FirmwareBatchSim(scene, n, checkout, **kw) if checkout else BatchSim(scene, n, **kw)

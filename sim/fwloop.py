@@ -393,10 +393,16 @@ def make_factory(checkout: str | os.PathLike):
 FIRMWARE_ENV = "CRAZY_SAFEGIL_FIRMWARE"     # a checkout: firmware in the loop where none is given
 
 
+def checkout_or_env(checkout: str | os.PathLike | None) -> str | os.PathLike | None:
+    """The checkout whose firmware flies: `checkout`, else $CRAZY_SAFEGIL_FIRMWARE, else None (the Python
+    models)."""
+    return checkout or os.environ.get(FIRMWARE_ENV) or None
+
+
 def install(fw, checkout: str | os.PathLike | None = None) -> bool:
     """Put the firmware of `checkout` (else of $CRAZY_SAFEGIL_FIRMWARE; neither: leave the Python
     models) into `fw`'s loop and reboot it; True if installed. A bad checkout is a one-line SimError."""
-    checkout = checkout or os.environ.get(FIRMWARE_ENV) or None
+    checkout = checkout_or_env(checkout)
     if checkout is None:
         return False
     fw.config.loop_factory = make_factory(checkout)
