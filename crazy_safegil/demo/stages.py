@@ -6,7 +6,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-import os
 import shutil
 import sys
 import time
@@ -31,9 +30,9 @@ BATCH_POLICIES = 40
 def firmware_checkout(cfg: DemoConfig) -> str | None:
     """The checkout whose loops fly: cfg.firmware, else $CRAZY_SAFEGIL_FIRMWARE (which sim:// and the
     batched evaluator would read anyway), else None (the Python models)."""
-    from crazy_safegil.sim.fwloop import FIRMWARE_ENV
+    from crazy_safegil.sim.fwloop import checkout_or_env
 
-    return cfg.firmware or os.environ.get(FIRMWARE_ENV) or None
+    return checkout_or_env(cfg.firmware)
 
 
 def sim_loops(cfg: DemoConfig) -> str:
